@@ -14,6 +14,28 @@ MFs keep only the last column). `solve_consequents` solves min ||A theta - y||^2
    the factorisation fails, the solve falls back to `torch.linalg.lstsq` (driver "gelsd" on
    CPU) or to an eigendecomposition pseudo-inverse on CUDA.
 
+Ridge target ("zero" | "pooled"). The ridge above shrinks every consequent toward 0. With
+`pool` (the matrix of `pooling_matrix`), it instead shrinks each output MF's consequents toward
+ONE shared linear model: theta_m = E_m theta_0 + delta_m, with the ridge on the deltas only, so
+an output MF whose rules rarely fire falls back to the global linear fit, not to 0. For a
+design matrix A = [B_1, ..., B_M] (B_m = wbar_m [x, 1]), the pooled block is A E = sum_m B_m
+(= [x, 1] for "wtaver"), and the normal equations of u = [theta_0, delta] are
+
+    [[E^T G E, E^T G],   [theta_0]   [E^T b]
+     [G E,     G    ]] @ [delta  ] = [b    ],   G = A^T A, b = A^T y,
+
+i.e. sums of Gram blocks: no larger design matrix is formed. The same column scaling applies to
+all (P + n0) unknowns; delta gets the relative ridge lambda, theta_0 only min(lambda,
+`default_ridge`) as a numerical floor (so lambda -> inf gives the ordinary least squares on the
+pooled block, every output MF the same consequents, and lambda -> 0 the unregularised fit).
+The pooling is over OUTPUT MFs: rules that share an output MF share its consequents anyway. A
+constant output MF pools only its constant term (with the constant of theta_0); zero-order
+models are the case n + 1 -> 1.
+
+Ridge path. `solve_ridge_path` solves one Gram for K ridges at once (K Cholesky factors of the
+same scaled Gram, batched); `choose_ridge` picks, per system, the ridge whose solution has the
+lowest checking RMSE (hybrid training's ridge="auto", over `DEFAULT_RIDGE_GRID` by default).
+
 `normal_equations` and `solve_normal_equations` are the two halves of `solve_consequents`;
 `fold_normal_equations` forms the k training systems of a k-fold split that shares one design
 matrix (shared premises) from one pass over the data, as total minus held-out Gram.
@@ -25,21 +47,37 @@ never edits its inputs.
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
+from typing import Literal, NamedTuple
 
 import torch
 from torch import Tensor
 
 __all__ = [
+    "DEFAULT_RIDGE_GRID",
+    "RIDGE_TARGETS",
+    "RidgeChoice",
+    "RidgeTarget",
+    "choose_ridge",
     "consequent_design_matrix",
     "default_ridge",
     "fold_normal_equations",
     "normal_equations",
+    "pooling_matrix",
     "scatter_solution",
     "solve_consequents",
     "solve_normal_equations",
+    "solve_ridge_path",
 ]
 
 _log = logging.getLogger(__name__)
+
+RidgeTarget = Literal["zero", "pooled"]
+"""What the ridge shrinks the consequents toward: 0, or one shared (pooled) linear model."""
+RIDGE_TARGETS: tuple[str, ...] = ("zero", "pooled")
+
+DEFAULT_RIDGE_GRID: tuple[float, ...] = tuple(10.0**k for k in range(-10, 2))
+"""Relative ridges tried by ridge="auto": 1e-10, 1e-9, ..., 1e0, 1e1 (12 decades)."""
 
 
 def default_ridge(dtype: torch.dtype) -> float:
@@ -112,8 +150,12 @@ def solve_consequents(
     *,
     ridge: float | None = None,
     sample_weight: Tensor | None = None,
+    pool: Tensor | None = None,
 ) -> Tensor:
     """Solve min_theta ||A theta - y||^2 + lambda ||S theta||^2 (S = column norms of A).
+
+    With `pool`, the ridge shrinks toward one shared linear model instead of 0 (module
+    docstring, "Ridge target").
 
     Args:
         A: (..., N, P) design matrix (see `consequent_design_matrix`).
@@ -122,6 +164,8 @@ def solve_consequents(
             `default_ridge(A.dtype)`.
         sample_weight: (..., N) non-negative weights of the samples (e.g. 0/1 to drop padded
             samples in batched training); None weighs all samples 1.
+        pool: (P, n0) pooling matrix of `pooling_matrix` (ridge target "pooled"), or None
+            (ridge target "zero").
 
     Returns:
         (..., P) least-squares solution; never NaN for finite input: unknowns with no data
@@ -149,7 +193,7 @@ def solve_consequents(
         A = A * root.unsqueeze(-1)
         y = y * root
     gram, rhs = normal_equations(A, y)
-    return solve_normal_equations(gram, rhs, ridge=ridge)
+    return solve_normal_equations(gram, rhs, ridge=ridge, pool=pool)
 
 
 @torch.no_grad()
@@ -220,24 +264,197 @@ def fold_normal_equations(A: Tensor, y: Tensor, fold: Tensor, k: int) -> tuple[T
 
 
 @torch.no_grad()
-def solve_normal_equations(gram: Tensor, rhs: Tensor, *, ridge: float | None = None) -> Tensor:
+def pooling_matrix(mask: Tensor, dtype: torch.dtype | None = None) -> Tensor:
+    """The matrix E that maps the shared consequents theta_0 onto every output MF's unknowns.
+
+    Unknown p (output MF m, column j of [a_1, ..., a_n, c], in the order of
+    `consequent_design_matrix`) gets E[p, j'] = 1, where j' indexes the columns j that some
+    output MF solves for (all n + 1 for linear models; only c for zero-order ones). A E is then
+    the pooled design block sum_m B_m.
+
+    Args:
+        mask: (M, n_inputs + 1) bool, the unknowns (a model's `consequent_mask`).
+        dtype: dtype of E (default float64).
+
+    Returns:
+        (P, n0) 0/1 matrix, P = mask.sum(), n0 = number of columns with an unknown.
+
+    Example:
+        >>> pooling_matrix(torch.ones(2, 2, dtype=torch.bool)).tolist()
+        [[1.0, 0.0], [0.0, 1.0], [1.0, 0.0], [0.0, 1.0]]
+    """
+    used = mask.any(dim=0)
+    col = torch.cumsum(used.long(), dim=0) - 1  # column j -> index among the used columns
+    cols = col.expand_as(mask)[mask]  # (P,) pooled column of each unknown, row-major order
+    E = torch.zeros(
+        cols.shape[0], int(used.sum()), dtype=dtype or torch.float64, device=mask.device
+    )
+    E[torch.arange(cols.shape[0], device=mask.device), cols] = 1.0
+    return E
+
+
+@torch.no_grad()
+def solve_normal_equations(
+    gram: Tensor, rhs: Tensor, *, ridge: float | None = None, pool: Tensor | None = None
+) -> Tensor:
     """Solve (A^T A) theta = A^T y with column scaling and a relative ridge (module docstring).
 
     Args:
         gram: (..., P, P) Gram matrix A^T A.
         rhs: (..., P) right-hand side A^T y.
         ridge: relative ridge (>= 0); None picks `default_ridge(gram.dtype)`.
+        pool: (P, n0) pooling matrix (ridge toward one shared model), or None (toward 0).
 
     Returns:
-        (..., P) solution; unknowns whose column is all zero come out as 0.
+        (..., P) solution; unknowns whose column is all zero come out as 0 (with `pool`: as
+        the shared model's value).
 
     Raises:
-        ValueError: for a negative ridge.
+        ValueError: for a negative ridge or a pooling matrix of the wrong size.
     """
     if ridge is None:
         ridge = default_ridge(gram.dtype)
-    if ridge < 0:
+    return _solve(gram, rhs, [_checked_ridge(ridge)], pool, squeeze=True)
+
+
+@torch.no_grad()
+def solve_ridge_path(
+    gram: Tensor, rhs: Tensor, ridges: Sequence[float], *, pool: Tensor | None = None
+) -> Tensor:
+    """Solutions of one set of normal equations for K relative ridges at once.
+
+    One column scaling, then K Cholesky factors of the scaled Gram plus each ridge (one batched
+    call); each solution equals `solve_normal_equations(gram, rhs, ridge=ridges[k], pool=pool)`
+    to rounding.
+
+    Args:
+        gram: (..., P, P) Gram matrix A^T A.
+        rhs: (..., P) right-hand side A^T y.
+        ridges: K >= 1 relative ridges (>= 0).
+        pool: (P, n0) pooling matrix, or None.
+
+    Returns:
+        (..., K, P) solutions.
+
+    Raises:
+        ValueError: for no ridges, a negative ridge or a pooling matrix of the wrong size.
+
+    Example:
+        >>> A = torch.randn(50, 4, dtype=torch.float64)
+        >>> G, b = normal_equations(A, A @ torch.ones(4, dtype=torch.float64))
+        >>> solve_ridge_path(G, b, [1e-10, 1.0]).shape
+        torch.Size([2, 4])
+    """
+    values = [_checked_ridge(float(r)) for r in ridges]
+    if not values:
+        raise ValueError("ridges: need at least one ridge")
+    return _solve(gram, rhs, values, pool, squeeze=False)
+
+
+class RidgeChoice(NamedTuple):
+    """The result of `choose_ridge`.
+
+    Attributes:
+        theta: (..., P) the solution with the chosen ridge.
+        ridge: (...,) the chosen relative ridge (float64).
+        index: (...,) long, its index in the ridge grid.
+        check_rmse: (..., K) checking RMSE of every ridge's solution.
+    """
+
+    theta: Tensor
+    ridge: Tensor
+    index: Tensor
+    check_rmse: Tensor
+
+
+@torch.no_grad()
+def choose_ridge(
+    gram: Tensor,
+    rhs: Tensor,
+    A_check: Tensor,
+    y_check: Tensor,
+    ridges: Sequence[float],
+    *,
+    pool: Tensor | None = None,
+    check_weight: Tensor | None = None,
+) -> RidgeChoice:
+    """Pick, per system, the ridge whose solution predicts the checking data best.
+
+    Solves the normal equations for every ridge (`solve_ridge_path`), evaluates
+    A_check theta_k and keeps the k of lowest checking RMSE (the first, i.e. smallest
+    ridge of a sorted grid, on ties; a non-finite RMSE never wins unless all are).
+
+    Args:
+        gram: (..., P, P) training Gram matrix.
+        rhs: (..., P) training right-hand side.
+        A_check: (..., Nc, P) design matrix of the checking data (same premises).
+        y_check: (..., Nc) checking targets.
+        ridges: K relative ridges (>= 0).
+        pool: (P, n0) pooling matrix, or None.
+        check_weight: (..., Nc) non-negative checking-sample weights (0 = padding), or None.
+
+    Returns:
+        A `RidgeChoice`.
+
+    Raises:
+        ValueError: for mismatched shapes or bad ridges.
+
+    Example:
+        >>> A = torch.randn(40, 3, dtype=torch.float64)
+        >>> y = A @ torch.ones(3, dtype=torch.float64)
+        >>> choose_ridge(*normal_equations(A, y), A, y, [1e-10, 1e3]).index
+        tensor(0)
+    """
+    if A_check.shape[:-1] != y_check.shape or A_check.shape[-1] != gram.shape[-1]:
+        raise ValueError(
+            f"A_check {tuple(A_check.shape)}, y_check {tuple(y_check.shape)}: expected "
+            f"(..., Nc, {gram.shape[-1]}) and (..., Nc)"
+        )
+    thetas = solve_ridge_path(gram, rhs, ridges, pool=pool)  # (..., K, P)
+    resid = (A_check @ thetas.transpose(-1, -2)) - y_check.unsqueeze(-1)  # (..., Nc, K)
+    sq = resid.square()
+    if check_weight is None:
+        mse = sq.mean(dim=-2)
+    else:
+        w = check_weight.unsqueeze(-1)
+        mse = (sq * w).sum(dim=-2) / w.sum(dim=-2)
+    rmse = mse.sqrt()
+    score = torch.where(torch.isfinite(rmse), rmse, torch.full_like(rmse, torch.inf))
+    index = score.argmin(dim=-1)
+    theta = thetas.gather(-2, index[..., None, None].expand(*index.shape, 1, thetas.shape[-1]))
+    grid = torch.tensor([float(r) for r in ridges], dtype=torch.float64, device=index.device)
+    return RidgeChoice(theta.squeeze(-2), grid[index], index, rmse)
+
+
+def _checked_ridge(ridge: float) -> float:
+    if not ridge >= 0:  # also refuses NaN
         raise ValueError(f"ridge: must be >= 0, got {ridge}")
+    return float(ridge)
+
+
+def _pooled_system(gram: Tensor, rhs: Tensor, pool: Tensor) -> tuple[Tensor, Tensor]:
+    """Normal equations of [A E, A] from those of A (module docstring): sums of Gram blocks."""
+    if pool.ndim != 2 or pool.shape[0] != gram.shape[-1]:
+        raise ValueError(
+            f"pool: expected shape ({gram.shape[-1]}, n0) for {gram.shape[-1]} unknowns, got "
+            f"{tuple(pool.shape)}"
+        )
+    E = pool.to(gram.dtype)
+    GE = gram @ E  # (..., P, n0)
+    EtGE = E.transpose(-1, -2) @ GE  # (..., n0, n0)
+    top = torch.cat([EtGE, GE.transpose(-1, -2)], dim=-1)
+    bottom = torch.cat([GE, gram], dim=-1)
+    return torch.cat([top, bottom], dim=-2), torch.cat([rhs @ E, rhs], dim=-1)
+
+
+def _solve(
+    gram: Tensor, rhs: Tensor, ridges: list[float], pool: Tensor | None, *, squeeze: bool
+) -> Tensor:
+    """Scaled, ridged Cholesky solves for K ridges: (..., K, P), or (..., P) with squeeze."""
+    n0 = 0
+    if pool is not None:
+        n0 = pool.shape[-1]
+        gram, rhs = _pooled_system(gram, rhs, pool)
     # Column scaling applied to the Gram matrix: S^-1 A^T A S^-1 with S = diag(||A_j||), the
     # same as the Gram of the scaled columns without forming A S^-1.
     diag = gram.diagonal(dim1=-2, dim2=-1)
@@ -245,15 +462,33 @@ def solve_normal_equations(gram: Tensor, rhs: Tensor, *, ridge: float | None = N
     inv = 1.0 / scale
     gram = gram * inv.unsqueeze(-1) * inv.unsqueeze(-2)
     rhs = rhs * inv
-    if ridge > 0:
-        gram.diagonal(dim1=-2, dim2=-1).add_(ridge)
-    factor, info = torch.linalg.cholesky_ex(gram)
+    q = gram.shape[-1]
+    floor = default_ridge(gram.dtype)
+    if squeeze:
+        lam = ridges[0]
+        if lam > 0:
+            if n0:
+                gram.diagonal(dim1=-2, dim2=-1)[..., :n0].add_(min(lam, floor))
+            gram.diagonal(dim1=-2, dim2=-1)[..., n0:].add_(lam)
+        gram_k, rhs_k = gram, rhs
+    else:
+        lam = torch.tensor(
+            [[min(r, floor)] * n0 + [r] * (q - n0) for r in ridges],
+            dtype=gram.dtype,
+            device=gram.device,
+        )  # (K, Q)
+        gram_k = gram.unsqueeze(-3) + torch.diag_embed(lam)
+        rhs_k = rhs.unsqueeze(-2).expand(*rhs.shape[:-1], len(ridges), q)
+    factor, info = torch.linalg.cholesky_ex(gram_k)
     if not bool((info == 0).all()):
         _log.debug("cholesky failed (info=%s); falling back to a rank-revealing solve", info)
-        theta_s = _robust_solve(gram, rhs)
+        theta_s = _robust_solve(gram_k, rhs_k)
     else:
-        theta_s = torch.cholesky_solve(rhs.unsqueeze(-1), factor).squeeze(-1)
-    return theta_s / scale
+        theta_s = torch.cholesky_solve(rhs_k.unsqueeze(-1), factor).squeeze(-1)
+    theta = theta_s * (inv if squeeze else inv.unsqueeze(-2))
+    if pool is not None:
+        theta = theta[..., n0:] + theta[..., :n0] @ pool.to(theta.dtype).transpose(-1, -2)
+    return theta
 
 
 def _robust_solve(gram: Tensor, rhs: Tensor) -> Tensor:

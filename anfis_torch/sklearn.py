@@ -41,6 +41,10 @@ class ANFISRegressor(RegressorMixin, BaseEstimator):
         batch_size: mini-batch size for torch optimisers (None: full batch).
         seed: seed of shuffling and FCM.
         dtype: "float64" or "float32".
+        ridge: relative ridge of the hybrid least squares (None: the library default), or
+            "auto" (chosen per epoch on checking data: pass X_check, y_check to `fit`).
+        ridge_target: "zero" or "pooled" (shrink toward one shared linear model).
+        ridge_grid: candidate ridges of ridge="auto" (None: the library's grid).
 
     Example:
         >>> import numpy as np
@@ -65,6 +69,9 @@ class ANFISRegressor(RegressorMixin, BaseEstimator):
         batch_size: int | None = None,
         seed: int = 0,
         dtype: Literal["float64", "float32"] = "float64",
+        ridge: float | Literal["auto"] | None = None,
+        ridge_target: Literal["zero", "pooled"] = "zero",
+        ridge_grid: tuple[float, ...] | None = None,
     ) -> None:
         self.n_mfs = n_mfs
         self.mf_type = mf_type
@@ -79,6 +86,9 @@ class ANFISRegressor(RegressorMixin, BaseEstimator):
         self.batch_size = batch_size
         self.seed = seed
         self.dtype = dtype
+        self.ridge = ridge
+        self.ridge_target = ridge_target
+        self.ridge_grid = ridge_grid
 
     def _torch_dtype(self) -> torch.dtype:
         if self.dtype not in ("float64", "float32"):
@@ -94,12 +104,16 @@ class ANFISRegressor(RegressorMixin, BaseEstimator):
             raise DataError(f"{name}: expected {ndim} dims, got shape {arr.shape}")
         return torch.as_tensor(arr, dtype=self._torch_dtype())
 
-    def fit(self, X: Any, y: Any) -> ANFISRegressor:
+    def fit(
+        self, X: Any, y: Any, X_check: Any | None = None, y_check: Any | None = None
+    ) -> ANFISRegressor:
         """Build the initial model from X, y and train it.
 
         Args:
             X: (N, n_inputs) array-like.
             y: (N,) array-like.
+            X_check: (Nc, n_inputs) checking inputs (chkFIS, ridge="auto"), or None.
+            y_check: (Nc,) checking targets, or None.
 
         Returns:
             self, with `model_`, `history_` and `n_features_in_` set.
@@ -109,6 +123,8 @@ class ANFISRegressor(RegressorMixin, BaseEstimator):
         """
         Xt = self._as_tensor(X, "X", 2)
         yt = self._as_tensor(y, "y", 1)
+        Xc = None if X_check is None else self._as_tensor(X_check, "X_check", 2)
+        yc = None if y_check is None else self._as_tensor(y_check, "y_check", 1)
         if self.init == "grid":
             model = grid_partition(Xt, self.n_mfs, self.mf_type, self.order, y=yt)
         elif self.init == "subclust":
@@ -123,11 +139,16 @@ class ANFISRegressor(RegressorMixin, BaseEstimator):
             yt,
             method=self.method,
             epochs=self.epochs,
+            X_check=Xc,
+            y_check=yc,
             step_size=self.step_size,
             error_goal=self.error_goal,
             seed=self.seed,
             batch_size=self.batch_size,
             progress=False,
+            ridge=self.ridge,
+            ridge_target=self.ridge_target,
+            ridge_grid=self.ridge_grid,
         )
         self.model_: ANFIS = model
         self.n_features_in_ = Xt.shape[1]

@@ -18,6 +18,15 @@ Hybrid learning (Jang 1993; MATLAB `anfis`), one epoch:
    (0.9); otherwise, if at least 4 epochs passed since the last increase and the last four
    differences are all reductions, eta *= `step_increase` (1.1).
 
+Consequent regularisation (hybrid): `ridge` is the relative ridge of the least squares
+(`anfis_torch.lstsq`); `ridge_target="pooled"` shrinks every rule's consequents toward one
+shared linear model instead of toward 0 (a rule that rarely fires falls back to the global
+linear fit). `ridge="auto"` re-chooses the ridge at every epoch's least squares from
+`ridge_grid` (default `anfis_torch.lstsq.DEFAULT_RIDGE_GRID`, 1e-10 ... 1e1, plus the default
+ridge): the one whose solution has the lowest checking RMSE, from one Gram matrix and one
+batched Cholesky per grid point. It needs checking data, and the checking data then serve both
+this choice and chkFIS. `History.ridge` records the ridge of every epoch.
+
 `method` may instead name a `torch.optim` optimiser ("adam", "sgd", ...; not "lbfgs", which
 needs a closure): plain autograd on all parameters, full batch (default) or mini-batches of
 `batch_size` samples.
@@ -43,14 +52,24 @@ import os
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import torch
 from torch import Tensor, nn
 
 from anfis_torch._atomic import atomic_path
 from anfis_torch.errors import AnfisError, DataError
-from anfis_torch.lstsq import scatter_solution, solve_consequents
+from anfis_torch.lstsq import (
+    DEFAULT_RIDGE_GRID,
+    RIDGE_TARGETS,
+    RidgeTarget,
+    choose_ridge,
+    default_ridge,
+    normal_equations,
+    pooling_matrix,
+    scatter_solution,
+    solve_normal_equations,
+)
 from anfis_torch.model import ANFIS, check_inputs, check_targets
 
 __all__ = [
@@ -79,6 +98,8 @@ class History:
             chkFIS; lowest training error without checking data).
         method: the training method.
         stopped_at_goal: True when the training RMSE reached the error goal.
+        ridge: relative ridge of each epoch's least squares (hybrid only; the one chosen on the
+            checking data with ridge="auto"); empty for torch optimisers.
     """
 
     train_rmse: list[float] = field(default_factory=list)
@@ -87,6 +108,7 @@ class History:
     best_epoch: int = -1
     method: str = "hybrid"
     stopped_at_goal: bool = False
+    ridge: list[float] = field(default_factory=list)
 
     @property
     def best_train_rmse(self) -> float:
@@ -211,7 +233,9 @@ def fit(
     optimizer_kwargs: dict[str, Any] | None = None,
     checkpoint_every: int = 10,
     resume: bool = False,
-    ridge: float | None = None,
+    ridge: float | Literal["auto"] | None = None,
+    ridge_target: RidgeTarget = "zero",
+    ridge_grid: Sequence[float] | None = None,
 ) -> History:
     """Train `model` in place and return its history (see the module docstring).
 
@@ -236,7 +260,14 @@ def fit(
         optimizer_kwargs: extra keyword arguments of the torch optimiser.
         checkpoint_every: epochs between checkpoints.
         resume: continue from `checkpoint_path` when it exists.
-        ridge: relative ridge of the least squares (None: `default_ridge`).
+        ridge: relative ridge of the hybrid least squares (>= 0; None: `default_ridge`), or
+            "auto": chosen at every epoch from `ridge_grid` by the checking RMSE (needs
+            X_check, y_check). Unused by torch optimisers.
+        ridge_target: "zero" (shrink the consequents toward 0) or "pooled" (toward one shared
+            linear model; see `anfis_torch.lstsq`).
+        ridge_grid: the candidate ridges of ridge="auto" (None: `DEFAULT_RIDGE_GRID`); the
+            default ridge of the dtype is always added, so the choice is never worse on the
+            checking data than the default ridge.
 
     Returns:
         The `History` of the run.
@@ -277,6 +308,11 @@ def fit(
         )
     if X.shape[0] < 2:
         raise DataError(f"X: needs at least 2 samples, got {X.shape[0]}")
+    ridge_opts = _ridge_options(ridge, ridge_target, ridge_grid, cons.dtype)
+    if is_hybrid and ridge_opts.grid is not None and X_check is None:
+        raise DataError(
+            "X_check: ridge='auto' chooses the ridge on checking data; give X_check and y_check"
+        )
 
     state = _RunState.start(epochs=epochs, method=method.lower(), step_size=step_size)
     state.rule = StepSizeRule(step_size, step_decrease, step_increase)
@@ -291,7 +327,7 @@ def fit(
 
     writer = _summary_writer(log_dir)
     epoch_fn = (
-        _HybridEpoch(model, X, y, ridge)
+        _HybridEpoch(model, X, y, ridge_opts, X_check, y_check)
         if is_hybrid
         else _OptimEpoch(model, X, y, optimizer, batch_size, gen)
     )
@@ -314,6 +350,8 @@ def fit(
             h.step_size.append(lr)
             if X_check is not None:
                 h.check_rmse.append(check_rmse)
+            if is_hybrid:
+                h.ridge.append(epoch_fn.ridge_used)
             score = check_rmse if X_check is not None else train_rmse
             if math.isfinite(score) and (h.best_epoch < 0 or score < state.best_score):
                 state.best_score = score
@@ -324,6 +362,8 @@ def fit(
                 if X_check is not None:
                     writer.add_scalar("rmse/check", check_rmse, epoch)
                 writer.add_scalar("step_size", lr, epoch)
+                if is_hybrid:
+                    writer.add_scalar("ridge", epoch_fn.ridge_used, epoch)
             if not math.isfinite(train_rmse):
                 if state.best_params is not None:
                     _restore(model, state.best_params)
@@ -355,25 +395,87 @@ def fit(
 # ------------------------------------------------------------------------------------------
 
 
+class _RidgeOptions(NamedTuple):
+    """Validated ridge options: a fixed ridge, or the grid of ridge="auto"; the pooling flag."""
+
+    value: float
+    grid: tuple[float, ...] | None
+    is_pooled: bool
+
+
+def _ridge_options(
+    ridge: float | str | None,
+    ridge_target: str,
+    ridge_grid: Sequence[float] | None,
+    dtype: torch.dtype,
+) -> _RidgeOptions:
+    if ridge_target not in RIDGE_TARGETS:
+        raise AnfisError(f"ridge_target: {ridge_target!r} is not one of {list(RIDGE_TARGETS)}")
+    base = default_ridge(dtype)
+    if isinstance(ridge, str):
+        if ridge != "auto":
+            raise AnfisError(f"ridge: must be a number >= 0, None or 'auto', got {ridge!r}")
+        values = list(DEFAULT_RIDGE_GRID if ridge_grid is None else ridge_grid)
+        if not values:
+            raise AnfisError("ridge_grid: needs at least one ridge")
+        for r in values:
+            if not isinstance(r, (int, float)) or not r >= 0 or not math.isfinite(r):
+                raise AnfisError(f"ridge_grid: every ridge must be a finite number >= 0, got {r!r}")
+        grid = tuple(sorted({float(r) for r in values} | {base}))
+        return _RidgeOptions(base, grid, ridge_target == "pooled")
+    if ridge_grid is not None:
+        raise AnfisError("ridge_grid: only used with ridge='auto'")
+    value = base if ridge is None else ridge
+    if not isinstance(value, (int, float)) or not value >= 0 or not math.isfinite(value):
+        raise AnfisError(f"ridge: must be a finite number >= 0, None or 'auto', got {ridge!r}")
+    return _RidgeOptions(float(value), None, ridge_target == "pooled")
+
+
 class _HybridEpoch:
     """Least squares on the consequents + normalised gradient step on the premises."""
 
-    def __init__(self, model: ANFIS, X: Tensor, y: Tensor, ridge: float | None) -> None:
+    def __init__(
+        self,
+        model: ANFIS,
+        X: Tensor,
+        y: Tensor,
+        ridge: _RidgeOptions,
+        X_check: Tensor | None = None,
+        y_check: Tensor | None = None,
+    ) -> None:
         self.model = model
         self.X = X
         self.y = y
         self.ridge = ridge
+        self.X_check = X_check
+        self.y_check = y_check
+        self.pool = (
+            pooling_matrix(model.consequent_mask, model.consequents.dtype)
+            if ridge.is_pooled
+            else None
+        )
+        self.ridge_used = ridge.value
         self.params = model.premise_parameters()
         self.grads: tuple[Tensor, ...] | None = None
         self.mf_params: Tensor | None = None
+        self.check_degrees: Tensor | None = None
 
     def evaluate(self) -> tuple[float, Any]:
         m = self.model
         self.mf_params = m._stacked_mf_params()
         mu = m._degrees_of(self.X, self.mf_params)  # the one graph the premise gradient needs
+        self.check_degrees = None
         with torch.no_grad():
             wbar = m._normalized_firing(mu.detach())
-            theta = solve_consequents(m.design_matrix(self.X, wbar), self.y, ridge=self.ridge)
+            gram, rhs = normal_equations(m.design_matrix(self.X, wbar), self.y)
+            if self.ridge.grid is not None:
+                mu_c = self._check_degrees()
+                A_c = m.design_matrix(self.X_check, m._normalized_firing(mu_c))
+                choice = choose_ridge(gram, rhs, A_c, self.y_check, self.ridge.grid, pool=self.pool)
+                theta = choice.theta
+                self.ridge_used = float(choice.ridge)
+            else:
+                theta = solve_normal_equations(gram, rhs, ridge=self.ridge.value, pool=self.pool)
             m.consequents.copy_(scatter_solution(theta, m.consequent_mask))
         out = m._output_of(mu, self.X, m.effective_consequents().detach())
         sse = (out - self.y).square().sum()
@@ -382,12 +484,23 @@ class _HybridEpoch:
         rmse = math.sqrt(float(sse.detach()) / self.y.shape[0])
         return rmse, lambda: _snapshot(m)
 
+    def _check_degrees(self) -> Tensor:
+        """MF degrees of the checking data under this epoch's premises (computed once)."""
+        if self.check_degrees is None:
+            with torch.no_grad():
+                params = None if self.mf_params is None else self.mf_params.detach()
+                self.check_degrees = self.model._degrees_of(self.X_check, params)
+        return self.check_degrees
+
     def check_output(self, X_check: Tensor) -> Tensor:
         """Outputs for checking data of the model `evaluate` just solved (MF mapping reused)."""
         m = self.model
         with torch.no_grad():
-            params = None if self.mf_params is None else self.mf_params.detach()
-            mu = m._degrees_of(X_check, params)
+            if X_check is self.X_check:
+                mu = self._check_degrees()
+            else:
+                params = None if self.mf_params is None else self.mf_params.detach()
+                mu = m._degrees_of(X_check, params)
             return m._output_of(mu, X_check, m.effective_consequents())
 
     def step(self, step_size: float) -> None:
@@ -646,7 +759,9 @@ def fit_batched(
     step_decrease: float = 0.9,
     step_increase: float = 1.1,
     optimizer_kwargs: dict[str, Any] | None = None,
-    ridge: float | None = None,
+    ridge: float | Literal["auto"] | None = None,
+    ridge_target: RidgeTarget = "zero",
+    ridge_grid: Sequence[float] | None = None,
 ) -> list[History]:
     """Train a batch of B models of one structure at once, as one tensor program.
 
@@ -679,7 +794,11 @@ def fit_batched(
         step_decrease: hybrid step-size decrease rate.
         step_increase: hybrid step-size increase rate.
         optimizer_kwargs: extra keyword arguments of the torch optimiser.
-        ridge: relative ridge of the least squares (None: `default_ridge`).
+        ridge: relative ridge of the hybrid least squares (None: `default_ridge`), or "auto":
+            each model chooses its own ridge at every epoch by its own checking RMSE (needs
+            X_check, y_check; padded checking samples, weight 0, take no part).
+        ridge_target: "zero" or "pooled" (see `fit`).
+        ridge_grid: the candidate ridges of ridge="auto" (see `fit`).
 
     Returns:
         One `History` per model.
@@ -720,6 +839,13 @@ def fit_batched(
         )
     if epochs < 1:
         raise AnfisError(f"epochs: must be >= 1, got {epochs}")
+    ridge_opts = _ridge_options(ridge, ridge_target, ridge_grid, cons.dtype)
+    if is_hybrid and ridge_opts.grid is not None and not has_check:
+        raise DataError(
+            "X_check: ridge='auto' chooses the ridge on checking data; give X_check and y_check"
+        )
+    pool = pooling_matrix(model.consequent_mask, cons.dtype) if ridge_opts.is_pooled else None
+    check_data = (X_check, y_check, wc) if has_check and ridge_opts.grid is not None else None
 
     histories = [History(method=method.lower()) for _ in range(B)]
     rules = [StepSizeRule(step_size, step_decrease, step_increase) for _ in range(B)]
@@ -772,7 +898,10 @@ def fit_batched(
             if not any(active):
                 break
             if is_hybrid:
-                sse, grads = _batched_hybrid_evaluate(model, X, y, w, ridge, premise)
+                sse, grads, ridges = _batched_hybrid_evaluate(
+                    model, X, y, w, ridge_opts, premise, pool, check_data
+                )
+                ridge_l = ridges.tolist() if ridges is not None else [ridge_opts.value] * B
             else:
                 optimizer.zero_grad(set_to_none=True)
                 out = model._predict(X)
@@ -808,12 +937,16 @@ def fit_batched(
                 h.step_size.append(rules[b].step_size if is_hybrid else lr)
                 if chk_l is not None:
                     h.check_rmse.append(chk_l[b])
+                if is_hybrid:
+                    h.ridge.append(ridge_l[b])
                 if bool(improved[b]):
                     h.best_epoch = len(h.train_rmse) - 1
                 if writer is not None:
                     writer.add_scalar(f"rmse/train/{b}", train_l[b], epoch)
                     if chk_l is not None:
                         writer.add_scalar(f"rmse/check/{b}", chk_l[b], epoch)
+                    if is_hybrid:
+                        writer.add_scalar(f"ridge/{b}", ridge_l[b], epoch)
                 if train_l[b] <= error_goal:
                     h.stopped_at_goal = True
                     active[b] = False
@@ -866,24 +999,40 @@ def _batched_hybrid_evaluate(
     X: Tensor,
     y: Tensor,
     w: Tensor,
-    ridge: float | None,
+    ridge: _RidgeOptions,
     premise: list[nn.Parameter],
-) -> tuple[Tensor, tuple[Tensor, ...]]:
-    """Least squares per model, then per-model SSE (B,) and its premise gradients."""
+    pool: Tensor | None,
+    check_data: tuple[Tensor, Tensor, Tensor] | None,
+) -> tuple[Tensor, tuple[Tensor, ...], Tensor | None]:
+    """Least squares per model, then per-model SSE (B,), premise gradients and chosen ridges.
+
+    The chosen ridges (B,) come with ridge="auto" (`check_data` = (X_check, y_check, weights));
+    otherwise None.
+    """
     m = model
-    mu = m.degrees(X)
+    params = m._stacked_mf_params()
+    mu = m._degrees_of(X, params)
+    chosen = None
     with torch.no_grad():
         wbar = m._normalized_firing(mu.detach())
         # Sample weights enter as sqrt(w) on the rows; folding them into wbar before the outer
         # product avoids a pass over the (B, N, P) design matrix.
         root = w.sqrt()
         A = m.design_matrix(X, wbar * root.unsqueeze(-1))
-        theta = solve_consequents(A, y * root, ridge=ridge)
+        gram, rhs = normal_equations(A, y * root)
+        if check_data is not None and ridge.grid is not None:
+            Xc, yc, wc = check_data
+            mu_c = m._degrees_of(Xc, None if params is None else params.detach())
+            A_c = m.design_matrix(Xc, m._normalized_firing(mu_c))
+            choice = choose_ridge(gram, rhs, A_c, yc, ridge.grid, pool=pool, check_weight=wc)
+            theta, chosen = choice.theta, choice.ridge.cpu()
+        else:
+            theta = solve_normal_equations(gram, rhs, ridge=ridge.value, pool=pool)
         m.consequents.copy_(scatter_solution(theta, m.consequent_mask))
     out = m._output_of(mu, X, m.effective_consequents().detach())
     sse = ((out - y).square() * w).sum(dim=-1)
     grads = torch.autograd.grad(sse.sum(), premise, allow_unused=True) if premise else ()
-    return sse.detach(), grads
+    return sse.detach(), grads, chosen
 
 
 def _batched_normalised_step(

@@ -108,6 +108,95 @@ def paper_data(
     return X[:n_train], y[:n_train], X[n_train:], y[n_train:]
 
 
+def car_route(
+    n: int, seed: int, *, scale: float = 1.0
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A synthetic drive shaped like the car paper's fusion data (3 inputs -> metres per step).
+
+    Speed v (m/step, 0..1.5) is a smoothed random process; omega_vo a smoothed turn rate scaled
+    by speed; the VO translation v_vo = v s(t) (1 + 3 % noise) with a VO scale s(t) = scale
+    exp(random walk, 0.3 % per step) that drifts as monocular VO's does; v_tacho the wheel
+    distance quantised to 5 cm (Hall pulses) with 1 % noise; the target a GPS-like v plus noise
+    of std 0.05 m. Returns ((n, 3) inputs [omega_vo, v_vo, v_tacho], (n,) noisy targets,
+    (n,) true v). Another seed gives a test route with its own speed profile and VO scale
+    drift, which the model must extrapolate to.
+    """
+    gen = torch.Generator().manual_seed(seed)
+
+    def randn(m: int) -> torch.Tensor:
+        return torch.randn(m, generator=gen, dtype=torch.float64)
+
+    kernel = torch.full((1, 1, 41), 1.0 / 41, dtype=torch.float64)
+
+    def smooth(x: torch.Tensor) -> torch.Tensor:
+        return torch.nn.functional.conv1d(x.view(1, 1, -1), kernel).view(-1)
+
+    phase = torch.linspace(0.0, 1.8 * math.pi, n, dtype=torch.float64)
+    v = (0.75 + 0.6 * torch.sin(smooth(torch.cumsum(0.08 * randn(n + 40), 0)) + phase)).clamp(
+        0.0, 1.5
+    )
+    omega = (3.0 * smooth(0.25 * randn(n + 40))).clamp(-0.3, 0.3) * v / 1.5
+    s = scale * torch.exp(torch.cumsum(0.003 * randn(n), 0))
+    v_vo = v * s * (1.0 + 0.03 * randn(n)) + 0.01 * randn(n).abs()
+    v_tacho = torch.round(v * (1.0 + 0.01 * randn(n)) / 0.05) * 0.05
+    return torch.stack([omega, v_vo, v_tacho], dim=1), v + 0.05 * randn(n), v
+
+
+def regularisation_rows(seeds: tuple[int, ...] = (0, 2, 4)) -> list[str]:
+    """Test MAE on `car_route` drives for the consequent-regularisation options.
+
+    Per seed: 1200 fit rows and the next 200 as checking data (chkFIS, and the choice of
+    ridge="auto") of drive `seed`; the MAE, in % of the mean true speed, on drive `seed + 1`;
+    50 hybrid epochs, 4 (64 rules) or 2 (8 rules) gaussmf per input. One row per setting with
+    the MAE of each seed, the median ridge at the kept epoch and the mean CPU time.
+    """
+    from anfis_torch.model import ANFIS
+    from anfis_torch.train import fit
+
+    settings = [
+        (2, None, "zero"),
+        (4, None, "zero"),
+        (4, 1e-2, "zero"),
+        (4, "auto", "zero"),
+        (4, 1e-2, "pooled"),
+        (4, "auto", "pooled"),
+    ]
+    results: dict[int, list[tuple[float, float, float]]] = {i: [] for i in range(len(settings))}
+    for seed in seeds:
+        X, y, _ = car_route(1400, seed)
+        Xf, yf, Xc, yc = X[:1200], y[:1200], X[1200:], y[1200:]
+        Xt, _, vt = car_route(1000, seed + 1)
+        for i, (n_mfs, ridge, target) in enumerate(settings):
+            model = ANFIS.from_data(Xf, n_mfs=n_mfs, mf_type="gaussmf", y=yf)
+            cpu = time.process_time()
+            h = fit(
+                model,
+                Xf,
+                yf,
+                epochs=50,
+                X_check=Xc,
+                y_check=yc,
+                ridge=ridge,
+                ridge_target=target,
+                progress=False,
+            )
+            cpu = time.process_time() - cpu
+            with torch.no_grad():
+                mae = float((model(Xt) - vt).abs().mean() / vt.mean()) * 100.0
+            results[i].append((mae, h.ridge[h.best_epoch], cpu))
+    rows = []
+    for i, (n_mfs, ridge, target) in enumerate(settings):
+        maes = " ".join(f"{m:8.2f}" for m, _, _ in results[i])
+        ridges = sorted(r for _, r, _ in results[i])
+        cpu = sum(c for _, _, c in results[i]) / len(seeds)
+        label = "default" if ridge is None else str(ridge)
+        rows.append(
+            f"{n_mfs**3:>5} rules  ridge={label:<8} target={target:<7} test MAE % {maes}  "
+            f"ridge kept {ridges[len(ridges) // 2]:.0e}  cpu {cpu:5.2f} s"
+        )
+    return rows
+
+
 # ------------------------------------------------------------------------------------------
 # The benchmark table
 # ------------------------------------------------------------------------------------------
@@ -360,6 +449,14 @@ def main() -> int:
     )
     for note in notes:
         print(note)
+    if os.environ.get("BENCH_REGULARISATION", "1") != "0":
+        print(
+            "\nConsequent regularisation, car-shaped synthetic drives (bench_anfis.car_route; "
+            "1200 fit + 200 checking rows of drive s, test MAE on drive s + 1 for s = 0, 2, 4; "
+            "50 hybrid epochs; ridge kept = median over seeds of the ridge at the kept epoch):"
+        )
+        for row in regularisation_rows():
+            print(row, flush=True)
     return 0
 
 

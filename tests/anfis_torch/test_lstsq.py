@@ -150,3 +150,135 @@ def test_fold_normal_equations_rejects_bad_fold_ids():
     A = _rand(10, 3)
     with pytest.raises(ValueError, match="fold"):
         fold_normal_equations(A, A[:, 0], torch.full((10,), 3), 3)
+
+
+# ------------------------------------------------------------------ pooled ridge, ridge path
+
+
+def _fuzzy_design(n: int = 300, n_mfs: int = 3, seed: int = 0, order: str = "linear"):
+    """A 3-input grid ANFIS's design matrix on random inputs, with noisy linear-ish targets."""
+    gen = torch.Generator().manual_seed(seed)
+    X = torch.rand(n, 3, generator=gen, dtype=torch.float64)
+    model = ANFIS.from_data(X, n_mfs=n_mfs, mf_type="gaussmf", order=order)
+    wbar = model.layers(X).normalized.detach()
+    A = model.design_matrix(X, wbar)
+    y = 2.0 * X[:, 0] - X[:, 1] + 0.5 + 0.1 * torch.randn(n, generator=gen, dtype=torch.float64)
+    return model, X, A, y
+
+
+@pytest.mark.parametrize("order", ["linear", "constant"])
+def test_pooled_ridge_with_a_huge_ridge_is_the_global_linear_least_squares(order):
+    from anfis_torch.lstsq import pooling_matrix
+
+    model, X, A, y = _fuzzy_design(order=order)
+    pool = pooling_matrix(model.consequent_mask)
+    theta = solve_consequents(A, y, ridge=1e12, pool=pool)
+    cons = scatter_solution(theta, model.consequent_mask)
+    # ordinary least squares on [x, 1] (order "linear") or on [1] (order "constant")
+    x1 = torch.cat([X, torch.ones(len(X), 1, dtype=X.dtype)], dim=1)
+    if order == "constant":
+        x1 = x1[:, -1:]
+    ols = torch.linalg.lstsq(x1, y.unsqueeze(-1)).solution.squeeze(-1)
+    expected = ols.expand(model.n_rules, -1)
+    got = cons if order == "linear" else cons[:, -1:]
+    torch.testing.assert_close(got, expected, rtol=1e-6, atol=1e-6)
+    if order == "constant":  # the linear terms of constant MFs stay 0
+        assert bool((cons[:, :-1] == 0).all())
+
+
+def test_pooled_ridge_toward_zero_ridge_reproduces_the_unregularised_training_fit():
+    from anfis_torch.lstsq import pooling_matrix
+
+    model, X, A, y = _fuzzy_design(n=400, n_mfs=2)
+    pool = pooling_matrix(model.consequent_mask)
+    plain = solve_consequents(A, y, ridge=0.0)
+    for ridge in (0.0, 1e-12):
+        pooled = solve_consequents(A, y, ridge=ridge, pool=pool)
+        torch.testing.assert_close(A @ pooled, A @ plain, rtol=1e-7, atol=1e-8)
+
+
+def test_pooled_ridge_sends_a_rule_with_no_data_to_the_shared_model_not_to_zero():
+    from anfis_torch.lstsq import pooling_matrix
+
+    model, X, A, y = _fuzzy_design(n=200, n_mfs=2)
+    A = A.clone()
+    A[:, :4] = 0.0  # output MF 1 never fires
+    pool = pooling_matrix(model.consequent_mask)
+    theta = scatter_solution(solve_consequents(A, y, ridge=1e-2, pool=pool), model.consequent_mask)
+    zero = scatter_solution(solve_consequents(A, y, ridge=1e-2), model.consequent_mask)
+    assert bool((zero[0] == 0).all())
+    # delta_0 = 0 (ridge, no data), so MF 1 gets theta_0, and theta_0 minimises the ridge
+    # sum_m ||S_m (theta_m - theta_0)||^2: the mean of the other MFs' consequents weighted by
+    # their squared column norms S^2 (exact up to theta_0's tiny floor ridge)
+    s2 = A.square().sum(dim=0).reshape(model.n_rules, 4)[1:]
+    expected = (s2 * theta[1:]).sum(dim=0) / s2.sum(dim=0)
+    torch.testing.assert_close(theta[0], expected, rtol=1e-6, atol=1e-8)
+    assert float(theta[0].abs().max()) > 0.4
+
+
+def test_pooling_matrix_pools_over_output_mfs_with_mixed_constant_and_linear_ones():
+    from anfis_torch.lstsq import pooling_matrix
+
+    mask = torch.tensor([[False, False, True], [True, True, True]])
+    E = pooling_matrix(mask)
+    assert E.tolist() == [[0, 0, 1], [1, 0, 0], [0, 1, 0], [0, 0, 1]]
+    assert pooling_matrix(torch.tensor([[False, True], [False, True]])).tolist() == [[1], [1]]
+
+
+def test_pooled_solve_works_on_batches_of_systems():
+    from anfis_torch.lstsq import normal_equations, pooling_matrix, solve_normal_equations
+
+    model, X, A, y = _fuzzy_design(n=200, n_mfs=2)
+    pool = pooling_matrix(model.consequent_mask)
+    A2 = torch.stack([A, A * 1.5])
+    y2 = torch.stack([y, y])
+    G, b = normal_equations(A2, y2)
+    got = solve_normal_equations(G, b, ridge=1e-3, pool=pool)
+    for i in range(2):
+        torch.testing.assert_close(got[i], solve_consequents(A2[i], y2[i], ridge=1e-3, pool=pool))
+
+
+def test_ridge_path_equals_separate_solves(dtype):
+    from anfis_torch.lstsq import normal_equations, pooling_matrix, solve_ridge_path
+
+    model, X, A, y = _fuzzy_design(n=200, n_mfs=2)
+    A, y = A.to(dtype), y.to(dtype)
+    G, b = normal_equations(A, y)
+    ridges = [1e-6, 1e-3, 1.0, 10.0]
+    for pool in (None, pooling_matrix(model.consequent_mask)):
+        path = solve_ridge_path(G, b, ridges, pool=pool)
+        assert path.shape == (4, A.shape[-1])
+        for k, r in enumerate(ridges):
+            single = solve_consequents(A, y, ridge=r, pool=pool)
+            tol = 1e-9 if dtype == torch.float64 else 2e-3
+            torch.testing.assert_close(path[k], single, rtol=tol, atol=tol)
+
+
+def test_choose_ridge_keeps_the_grid_point_of_lowest_checking_rmse():
+    from anfis_torch.lstsq import choose_ridge, normal_equations
+
+    model, X, A, y = _fuzzy_design(n=160, n_mfs=3, seed=1)
+    _, Xc, Ac, yc = _fuzzy_design(n=200, n_mfs=3, seed=2)
+    Ac = model.design_matrix(Xc, model.layers(Xc).normalized.detach())
+    ridges = [1e-10, 1e-6, 1e-3, 1e-1, 1.0]
+    choice = choose_ridge(*normal_equations(A, y), Ac, yc, ridges)
+    direct = [
+        float((Ac @ solve_consequents(A, y, ridge=r) - yc).square().mean().sqrt()) for r in ridges
+    ]
+    best = min(range(len(ridges)), key=direct.__getitem__)
+    assert int(choice.index) == best and float(choice.ridge) == ridges[best]
+    torch.testing.assert_close(choice.check_rmse.tolist(), direct, rtol=1e-6, atol=1e-9)
+    # 160 noisy samples for 108 unknowns: the tiny ridge over-fits, a larger one wins
+    assert best > 0
+
+
+def test_ridge_path_and_pool_refuse_bad_arguments():
+    from anfis_torch.lstsq import normal_equations, solve_normal_equations, solve_ridge_path
+
+    G, b = normal_equations(_rand(20, 4), _rand(20, seed=1))
+    with pytest.raises(ValueError, match="ridges"):
+        solve_ridge_path(G, b, [])
+    with pytest.raises(ValueError, match="ridge"):
+        solve_ridge_path(G, b, [1.0, -1.0])
+    with pytest.raises(ValueError, match="pool"):
+        solve_normal_equations(G, b, pool=torch.ones(3, 1, dtype=torch.float64))

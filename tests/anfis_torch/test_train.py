@@ -345,3 +345,157 @@ def test_batched_training_resumes_from_its_checkpoint(tmp_path):
         assert a.best_epoch == b.best_epoch
     for a, b in zip(resumed_model.parameters(), straight_model.parameters(), strict=True):
         torch.testing.assert_close(a, b)
+
+
+# ------------------------------------------------------------------------------ regularisation
+
+
+def _over_parameterised(noise: float, seed: int = 0, n: int = 150):
+    """3 inputs, 3 gaussmf each (27 rules, 108 consequents) on 150 samples, +/- noise."""
+    gen = torch.Generator().manual_seed(seed)
+    X = torch.rand(2 * n, 3, generator=gen, dtype=torch.float64)
+    y = torch.sin(2.0 * X[:, 0]) + X[:, 1] * X[:, 2]
+    y = y + noise * torch.randn(2 * n, generator=gen, dtype=torch.float64)
+    return X[:n], y[:n], X[n:], y[n:]
+
+
+def test_auto_ridge_is_larger_on_noisy_data_and_recorded_in_the_history(tmp_path):
+    chosen = {}
+    for noise in (0.0, 0.3):
+        X, y, Xc, yc = _over_parameterised(noise)
+        model = ANFIS.from_data(X, n_mfs=3, mf_type="gaussmf", y=y)
+        h = fit(model, X, y, epochs=4, X_check=Xc, y_check=yc, ridge="auto", progress=False)
+        assert len(h.ridge) == 4
+        chosen[noise] = sorted(h.ridge)[len(h.ridge) // 2]
+    assert chosen[0.3] > 100 * chosen[0.0]
+
+
+@pytest.mark.parametrize("ridge_target", ["zero", "pooled"])
+def test_auto_ridge_checks_no_worse_than_the_default_ridge(ridge_target):
+    X, y, Xc, yc = _over_parameterised(0.3, seed=3)
+    for n_mfs in (2, 3):
+        # epoch 0 of both runs has the same premises: only the ridge differs
+        auto = fit(
+            ANFIS.from_data(X, n_mfs=n_mfs, y=y),
+            X,
+            y,
+            epochs=1,
+            X_check=Xc,
+            y_check=yc,
+            ridge="auto",
+            ridge_target=ridge_target,
+            progress=False,
+        )
+        default = fit(
+            ANFIS.from_data(X, n_mfs=n_mfs, y=y),
+            X,
+            y,
+            epochs=1,
+            X_check=Xc,
+            y_check=yc,
+            ridge_target=ridge_target,
+            progress=False,
+        )
+        assert auto.check_rmse[0] <= default.check_rmse[0] * (1 + 1e-9)
+        assert default.ridge == [pytest.approx(1e-10)]
+
+
+def test_pooled_ridge_generalises_better_than_zero_on_an_over_parameterised_problem():
+    X, y, Xc, yc = _over_parameterised(0.3, seed=1)
+    rmse = {}
+    for target in ("zero", "pooled"):
+        model = ANFIS.from_data(X, n_mfs=3, y=y)
+        fit(model, X, y, epochs=3, ridge=1.0, ridge_target=target, progress=False)
+        rmse[target] = _rmse(model, Xc, yc)
+    assert rmse["pooled"] < rmse["zero"]
+
+
+def test_ridge_options_are_validated_naming_the_argument():
+    X, y, Xc, yc = _over_parameterised(0.0)
+    model = ANFIS.from_data(X, n_mfs=2, y=y)
+    with pytest.raises(DataError, match="X_check"):
+        fit(model, X, y, epochs=1, ridge="auto", progress=False)
+    with pytest.raises(AnfisError, match="ridge"):
+        fit(model, X, y, epochs=1, ridge="big", progress=False)
+    with pytest.raises(AnfisError, match="ridge"):
+        fit(model, X, y, epochs=1, ridge=-1.0, progress=False)
+    with pytest.raises(AnfisError, match="ridge_target"):
+        fit(model, X, y, epochs=1, ridge_target="mean", progress=False)
+    with pytest.raises(AnfisError, match="ridge_grid"):
+        fit(
+            model,
+            X,
+            y,
+            epochs=1,
+            X_check=Xc,
+            y_check=yc,
+            ridge="auto",
+            ridge_grid=[],
+            progress=False,
+        )
+    with pytest.raises(AnfisError, match="ridge_grid"):
+        fit(model, X, y, epochs=1, ridge_grid=[1.0], progress=False)
+
+
+def test_auto_ridge_uses_the_given_grid_and_logs_the_ridge(tmp_path):
+    X, y, Xc, yc = _over_parameterised(0.3)
+    model = ANFIS.from_data(X, n_mfs=3, y=y)
+    h = fit(
+        model,
+        X,
+        y,
+        epochs=3,
+        X_check=Xc,
+        y_check=yc,
+        ridge="auto",
+        ridge_grid=[0.5, 5.0],
+        log_dir=tmp_path / "tb",
+        progress=False,
+    )
+    assert set(h.ridge) <= {0.5, 5.0, 1e-10}
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(tmp_path / "tb"))
+    acc.Reload()
+    assert [e.value for e in acc.Scalars("ridge")] == pytest.approx(h.ridge)
+
+
+@pytest.mark.parametrize("ridge_target", ["zero", "pooled"])
+def test_batched_auto_ridge_equals_each_fold_alone(ridge_target):
+    X, y, _, _ = _over_parameterised(0.3, n=120)
+    folds = kfold_indices(120, 3, seed=0)
+    folds = [(tr[: 70 + 5 * b], te) for b, (tr, te) in enumerate(folds)]  # unequal sizes
+    batch = pack_folds(X, y, folds)
+    singles = [ANFIS.from_data(X[tr], n_mfs=2, y=y[tr]) for tr, _ in folds]
+    stacked = ANFIS.stack(singles)
+    opts = {"ridge": "auto", "ridge_target": ridge_target, "epochs": 4, "progress": False}
+    hs = fit_batched(
+        stacked,
+        batch.X,
+        batch.y,
+        X_check=batch.X_check,
+        y_check=batch.y_check,
+        weight=batch.weight,
+        check_weight=batch.check_weight,
+        **opts,
+    )
+    for b, (tr, te) in enumerate(folds):
+        h = fit(singles[b], X[tr], y[tr], X_check=X[te], y_check=y[te], **opts)
+        assert hs[b].ridge == h.ridge
+        assert hs[b].check_rmse == pytest.approx(h.check_rmse, rel=1e-7)
+    with pytest.raises(DataError, match="X_check"):
+        fit_batched(stacked, batch.X, batch.y, weight=batch.weight, **opts)
+
+
+def test_sklearn_estimator_passes_the_ridge_options_through():
+    from sklearn.base import clone
+
+    from anfis_torch.sklearn import ANFISRegressor
+
+    X, y, Xc, yc = (t.numpy() for t in _over_parameterised(0.3))
+    est = ANFISRegressor(n_mfs=3, epochs=2, ridge="auto", ridge_target="pooled")
+    assert clone(est).get_params()["ridge_target"] == "pooled"
+    est.fit(X, y, X_check=Xc, y_check=yc)
+    assert len(est.history_.ridge) == 2 and est.history_.ridge[0] > 1e-6
+    with pytest.raises(DataError, match="X_check"):
+        ANFISRegressor(n_mfs=2, epochs=1, ridge="auto").fit(X, y)
