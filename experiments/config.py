@@ -49,6 +49,23 @@ class VoBackend(_Choice):
     colmap = "colmap"
 
 
+class InputSignal(_Choice):
+    """A per-step signal that can feed an ANFIS input (a key of `vo.signals.SIGNAL_UNITS`)."""
+
+    omega_vo = "omega_vo"  # VO rotation, rad (Eq. 4)
+    v_vo = "v_vo"  # VO translation, VO units (Eq. 1): the paper's input
+    v_vo_scaled = "v_vo_scaled"  # VO translation through the running tachometer scale, m
+    v_tacho = "v_tacho"  # tachometer translation, m
+
+
+class GpsSteps(_Choice):
+    """How the per-step translation of a GPS ground truth (v_G) is formed."""
+
+    position = "position"  # Eq. 1 on the fixes interpolated to the image times (the paper)
+    speed = "speed"  # the receiver's speed over ground (RMC), integrated over each step
+    auto = "auto"  # speed where every fix carries one, else position
+
+
 class ConsequentOrder(_Choice):
     """Order of the Takagi-Sugeno consequents."""
 
@@ -127,6 +144,8 @@ class SignalsConfig:
         min_step_fraction: VO steps shorter than this fraction of the median VO step keep the
             previous heading (vo.signals' `min_step`): a stopped car's VO jitter has no heading,
             and without it omega_vo jumps by up to pi at every stop. 0 disables it.
+        scale_window_s: window of the running tachometer / VO distance ratio that turns v_vo
+            into the metric `v_vo_scaled` (vo.signals.tacho_scaled_vo), seconds.
     """
 
     magnets: int = 8
@@ -134,6 +153,7 @@ class SignalsConfig:
     slip: float = 0.0
     seed: int = 0
     min_step_fraction: float = 0.05
+    scale_window_s: float = 10.0
 
 
 @dataclass
@@ -144,8 +164,10 @@ class AnfisConfig:
         mf_type: MATLAB MF type of every input.
         n_mfs: MFs per input.
         order: consequent order.
+        signals: the per-step signal feeding each input, in input order (the paper:
+            omega_vo, v_vo, v_tacho).
         name: system name written into the `.fis` file.
-        input_names: one name per input, in the order (omega_vo, v_vo, v_tacho).
+        input_names: one name per input, in the order of `signals`.
         mf_names: per input, one label per MF (the paper's linguistic terms); None: in1mf1, ...
         output_name: the output variable's name.
     """
@@ -153,6 +175,9 @@ class AnfisConfig:
     mf_type: MFType = MFType.gaussmf  # type: ignore[attr-defined]
     n_mfs: int = 4
     order: ConsequentOrder = ConsequentOrder.linear
+    signals: list[InputSignal] = field(
+        default_factory=lambda: [InputSignal.omega_vo, InputSignal.v_vo, InputSignal.v_tacho]
+    )
     name: str = "anfis_vo"
     input_names: list[str] = field(default_factory=lambda: ["omega_vo", "v_vo", "v_tacho"])
     mf_names: list[list[str]] | None = None
@@ -195,11 +220,13 @@ class FusionConfig:
     Attributes:
         train_fraction: the first share of the drive used for training (the paper: 70 %).
         reference: training target and `test` reference (the paper: the recording's GPS).
+        gps_steps: how a GPS reference gives the per-step translation v_G.
         scale_window: keyword arguments of baseline B (vo.fusion's scale compensation).
     """
 
     train_fraction: float = 0.7
     reference: Reference = Reference.recording
+    gps_steps: GpsSteps = GpsSteps.auto
     scale_window: dict[str, Any] = field(default_factory=dict)
 
 
@@ -297,17 +324,25 @@ def _check(cfg: PipelineConfig | Table2Config) -> None:
         raise ConfigError(f"dataset.frames: need at least 10 frames, got {cfg.dataset.frames}")
     if cfg.anfis.n_mfs < 2:
         raise ConfigError(f"anfis.n_mfs: need at least 2 MFs per input, got {cfg.anfis.n_mfs}")
-    if len(cfg.anfis.input_names) != 3:
+    n_in = len(cfg.anfis.signals)
+    if n_in < 1 or len(set(cfg.anfis.signals)) != n_in:
+        raise ConfigError(f"anfis.signals: need distinct signals, got {list(cfg.anfis.signals)}")
+    if len(cfg.anfis.input_names) != n_in:
         raise ConfigError(
-            "anfis.input_names: need 3 names (omega_vo, v_vo, v_tacho), "
+            f"anfis.input_names: need one name per anfis.signals entry ({n_in}), "
             f"got {list(cfg.anfis.input_names)}"
         )
     if cfg.anfis.mf_names is not None and (
-        len(cfg.anfis.mf_names) != 3 or any(len(n) != cfg.anfis.n_mfs for n in cfg.anfis.mf_names)
+        len(cfg.anfis.mf_names) != n_in
+        or any(len(n) != cfg.anfis.n_mfs for n in cfg.anfis.mf_names)
     ):
         raise ConfigError(
-            f"anfis.mf_names: need 3 lists of anfis.n_mfs={cfg.anfis.n_mfs} labels, "
+            f"anfis.mf_names: need {n_in} lists of anfis.n_mfs={cfg.anfis.n_mfs} labels, "
             f"got {cfg.anfis.mf_names}"
+        )
+    if not cfg.signals.scale_window_s > 0.0:
+        raise ConfigError(
+            f"signals.scale_window_s: must be > 0 s, got {cfg.signals.scale_window_s}"
         )
     if not 0.0 < cfg.fusion.train_fraction < 1.0:
         raise ConfigError(

@@ -41,10 +41,12 @@ from experiments import _outputs as out
 from experiments.config import (
     DatasetConfig,
     DatasetSource,
+    FusionConfig,
+    GpsSteps,
     PathsConfig,
     PipelineConfig,
-    Reference,
     SignalsConfig,
+    Table2Config,
     VoConfig,
     to_schema,
 )
@@ -81,6 +83,8 @@ class Drive:
             (GPS for a capture), and "exact" for generated drives.
         ref_v: name -> (N-1,) ground-truth translation per step, metres.
         timings_s: seconds spent per stage.
+        recording_steps: how `ref_v["recording"]` was formed: "gps_speed" (the receiver's
+            speed over ground integrated per step) or "positions" (Eq. 1).
     """
 
     seq: Sequence
@@ -90,11 +94,35 @@ class Drive:
     ref_xz: dict[str, np.ndarray]
     ref_v: dict[str, np.ndarray]
     timings_s: dict[str, float]
+    recording_steps: str = "positions"
 
     @property
     def n_steps(self) -> int:
         """N - 1 steps between the N frames."""
         return len(self.signals)
+
+
+def _use_gps_speed(seq: Sequence, gps_steps: GpsSteps) -> bool:
+    """Whether the recording's per-step ground truth comes from the GPS speed over ground."""
+    from vo.errors import RecordingError
+
+    gt, fixes = seq.ground_truth, seq.gps_fixes
+    is_gps = gt is not None and gt.source == "gps" and fixes is not None
+    if gps_steps is GpsSteps.position or not is_gps:
+        if gps_steps is GpsSteps.speed and not is_gps:
+            raise RecordingError(
+                f"{seq.root}: fusion.gps_steps=speed, but the ground truth is not a GPS log"
+            )
+        return False
+    if fixes.has_speed:
+        return True
+    if gps_steps is GpsSteps.speed:
+        raise RecordingError(
+            f"{fixes.source}: fusion.gps_steps=speed, but not every fix carries a speed over "
+            "ground (RMC field 7 / CSV column speed)"
+        )
+    log.info("%s: no speed over ground in every fix; v_G from the positions (Eq. 1)", fixes.source)
+    return False
 
 
 @contextmanager
@@ -238,18 +266,25 @@ def prepare_drive(
     vo_cfg: VoConfig,
     signals_cfg: SignalsConfig,
     paths: PathsConfig,
-    reference: Reference,
+    fusion: FusionConfig,
     *,
     progress: bool = True,
 ) -> Drive:
     """Sequence -> reconstruction -> signals, each stage from its cache where possible.
 
+    `signals.v_gt` (the training target) is the per-step translation of the ground truth that
+    `fusion.reference` names; for a GPS ground truth `fusion.gps_steps` picks Eq. 1 on the
+    interpolated fixes or the receiver's speed over ground integrated over each step.
+
     Raises:
-        vo.errors.RecordingError: a recording without the ground truth `reference` names.
+        vo.errors.RecordingError: a recording without the ground truth `reference` names, or
+            gps_steps=speed on a GPS log without speeds.
     """
     from vo.errors import RecordingError
     from vo.gps import interpolate_to_times
-    from vo.signals import compute_signals, vo_steps
+    from vo.signals import compute_signals, speed_steps, vo_steps
+
+    reference = fusion.reference
 
     timings: dict[str, float] = {}
     with _timed(timings, "sequence"):
@@ -266,19 +301,27 @@ def prepare_drive(
         for name, gt in gts.items()
     }
     ref_v = {name: vo_steps(xz)[0] for name, xz in ref_xz.items()}
+    recording_steps = "positions"
+    if "recording" in gts and _use_gps_speed(seq, fusion.gps_steps):
+        recording_steps = "gps_speed"
+        fixes = seq.gps_fixes
+        ref_v["recording"] = speed_steps(
+            seq.times_s, fixes.times_s, fixes.speed_mps, what=f"{fixes.source}: speed over ground"
+        )
     with _timed(timings, "signals"):
         v_vo = vo_steps(traj.positions_xz)[0]
         moving = v_vo[traj.is_valid[1:] & traj.is_valid[:-1]]
         min_step = signals_cfg.min_step_fraction * float(np.median(moving)) if moving.size else 0.0
+        frame_period_s = float(np.median(np.diff(seq.times_s)))
         signals = compute_signals(
             traj.positions_xz,
             seq.times_s,
             wheel=seq.wheel,
-            gt_times_s=seq.times_s,
-            gt_xz_m=ref_xz[reference.value],
             vo_is_valid=traj.is_valid,
             min_step=min_step,
+            scale_window_steps=max(1, int(round(signals_cfg.scale_window_s / frame_period_s))),
         )
+        signals = dataclasses.replace(signals, v_gt=ref_v[reference.value])
     log.info(
         "%s: %d frames, %d steps (%d with valid VO), reference %s",
         seq.name,
@@ -287,7 +330,7 @@ def prepare_drive(
         int(signals.is_valid.sum()),
         reference.value,
     )
-    return Drive(seq, traj, signals, reference.value, ref_xz, ref_v, timings)
+    return Drive(seq, traj, signals, reference.value, ref_xz, ref_v, timings, recording_steps)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -302,6 +345,11 @@ def split_index(n_steps: int, train_fraction: float) -> int:
             f"fusion.train_fraction={train_fraction} leaves no train or no test step of {n_steps}"
         )
     return k
+
+
+def anfis_signals(cfg: PipelineConfig | Table2Config) -> tuple[str, ...]:
+    """The signal names feeding the ANFIS inputs (`anfis.signals`), in input order."""
+    return tuple(str(name) for name in cfg.anfis.signals)
 
 
 def train_anfis(
@@ -371,7 +419,7 @@ def fused_translations(drive: Drive, model: ANFIS, cfg: PipelineConfig) -> dict[
     from vo.fusion import fuse
 
     return {
-        "anfis": fuse(drive.signals, "anfis", model=model),
+        "anfis": fuse(drive.signals, "anfis", model=model, inputs=anfis_signals(cfg)),
         "tacho_vo_rotation": fuse(drive.signals, "tacho_vo_rotation"),
         "scale_window": fuse(drive.signals, "scale_window", **dict(cfg.fusion.scale_window)),
     }
@@ -452,6 +500,8 @@ def _write_steps(
     }
     for method in FUSED_METHODS:
         columns[f"v_{method}"] = v_fused[method]
+    if s.v_vo_scaled is not None:
+        columns["v_vo_scaled"] = s.v_vo_scaled
     if "exact" in drive.ref_v:
         columns["v_exact"] = drive.ref_v["exact"]
     columns["v_vo_sim3_test_scale"] = s.v_vo * vo_scale_test
@@ -596,14 +646,14 @@ def run(cfg: PipelineConfig, output_dir: str | Path | None = None) -> dict[str, 
         cfg.vo,
         cfg.signals,
         cfg.paths,
-        cfg.fusion.reference,
+        cfg.fusion,
         progress=cfg.outputs.progress,
     )
     timings = dict(drive.timings_s)
     k = split_index(drive.n_steps, cfg.fusion.train_fraction)
     from vo.signals import training_table
 
-    table = training_table(drive.signals)
+    table = training_table(drive.signals, inputs=anfis_signals(cfg))
     is_train_row = table.step_index < k
     tb_dir = folder / "tensorboard" if cfg.outputs.tensorboard else None
     with _timed(timings, "training"):
@@ -626,6 +676,7 @@ def run(cfg: PipelineConfig, output_dir: str | Path | None = None) -> dict[str, 
         floor = per_step_mae(drive.ref_v["recording"][k:], drive.ref_v["exact"][k:])
         metrics["reference_floor"] = {
             "description": "recording ground truth (GPS) vs exact, per step, test route (Eq. 9)",
+            "recording_steps": drive.recording_steps,
             "mae_m": floor.mae_m,
             "mae_pct": floor.mae_pct,
         }

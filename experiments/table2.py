@@ -36,7 +36,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from experiments import _outputs as out
 from experiments.config import SignificanceTest, Table2Config, to_schema
-from experiments.pipeline import load_sequence, prepare_drive
+from experiments.pipeline import anfis_signals, load_sequence, prepare_drive
 
 log = logging.getLogger(__name__)
 
@@ -201,10 +201,8 @@ def run_job(cfg: Table2Config, output_dir: str | Path | None = None) -> dict[str
     folder.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.trainer.threads)
     started = time.perf_counter()
-    drive = prepare_drive(
-        cfg.dataset, cfg.vo, cfg.signals, cfg.paths, cfg.fusion.reference, progress=False
-    )
-    table = training_table(drive.signals)
+    drive = prepare_drive(cfg.dataset, cfg.vo, cfg.signals, cfg.paths, cfg.fusion, progress=False)
+    table = training_table(drive.signals, inputs=anfis_signals(cfg))
     X = torch.as_tensor(table.inputs, dtype=torch.float64)
     y = torch.as_tensor(table.target, dtype=torch.float64)
     exact = drive.ref_v.get("exact")
@@ -517,7 +515,7 @@ class Table2Callback(Callback):
             cfg.vo,
             cfg.signals,
             cfg.paths,
-            cfg.fusion.reference,
+            cfg.fusion,
             progress=cfg.outputs.progress,
         )
 

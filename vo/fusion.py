@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from vo.errors import VoError
-from vo.signals import Signals
+from vo.signals import INPUT_NAMES, Signals
 
 if TYPE_CHECKING:
     import torch
@@ -263,18 +263,20 @@ def _torch_inputs(model: Any, inputs: np.ndarray) -> torch.Tensor:
     return torch.as_tensor(inputs, dtype=dtype, device=device)
 
 
-def _anfis(signals: Signals, model: Any) -> np.ndarray:
+def _anfis(signals: Signals, model: Any, inputs: tuple[str, ...]) -> np.ndarray:
     import torch
 
     if model is None:
         raise FusionError("method 'anfis' needs a trained model (model=anfis_torch.ANFIS)")
-    n_in = getattr(model, "n_inputs", 3)
-    if n_in != 3:
-        raise FusionError(
-            f"model has {n_in} inputs; fusion feeds 3 (omega_vo rad, v_vo, v_tacho m)"
-        )
+    n_in = getattr(model, "n_inputs", len(inputs))
+    if n_in != len(inputs):
+        raise FusionError(f"model has {n_in} inputs; fusion feeds {len(inputs)} {inputs}")
+    try:
+        X = signals.columns(inputs)
+    except ValueError as exc:
+        raise FusionError(f"method 'anfis': {exc}") from None
     with torch.no_grad():
-        out = model(_torch_inputs(model, signals.inputs))
+        out = model(_torch_inputs(model, X))
     v = out.detach().to("cpu", torch.float64).numpy().reshape(-1)
     if v.shape != (len(signals),):
         raise FusionError(f"model returned {v.shape} values for {len(signals)} steps")
@@ -286,6 +288,7 @@ def fuse(
     method: FusionMethod | str,
     *,
     model: Any = None,
+    inputs: tuple[str, ...] = INPUT_NAMES,
     interval: int = 15,
     moving_factor: int = 10,
     invalid_steps: Literal["tacho", "keep"] = "tacho",
@@ -296,7 +299,9 @@ def fuse(
         signals: Per-step signals (:func:`vo.signals.compute_signals`); ``v_gt`` is not used.
         method: A :class:`FusionMethod` or its value.
         model: The trained ANFIS (``anfis_torch.ANFIS`` or an exported module with the same
-            call) for ``"anfis"``; inputs are fed as (omega_vo, v_vo, v_tacho).
+            call) for ``"anfis"``.
+        inputs: ``"anfis"``: the signals fed to the model, in its input order (the model's
+            training columns; default the paper's (omega_vo, v_vo, v_tacho)).
         interval: ``"scale_window"``: Delta delta in steps (default 15 = 1 s at 15 Hz).
         moving_factor: ``"scale_window"``: Delta k / Delta delta (the paper's 10).
         invalid_steps: Steps whose VO inputs are not measurements (``signals.is_valid``):
@@ -330,7 +335,7 @@ def fuse(
         window_of_step = np.searchsorted(ws.starts, np.arange(len(signals)), side="right") - 1
         v = signals.v_vo * ws.scales[window_of_step, 0]
     else:
-        v = _anfis(signals, model)
+        v = _anfis(signals, model, tuple(inputs))
     if invalid_steps == "tacho":
         bad = ~signals.valid_mask
         if np.any(bad):

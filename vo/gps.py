@@ -51,6 +51,9 @@ logger = logging.getLogger(__name__)
 
 SECONDS_PER_DAY = 86400.0
 
+KNOTS_TO_MPS = 1852.0 / 3600.0
+"""One knot (NMEA speed over ground unit) in m/s."""
+
 
 @dataclass(frozen=True)
 class GeodeticOrigin:
@@ -87,6 +90,8 @@ class GpsFixes:
         altitude_m: (M,) metres (0 where the log carries none).
         source: The file the fixes were read from, if any.
         n_skipped: Lines skipped as invalid (bad checksum, unparsable, no fix).
+        speed_mps: (M,) speed over ground, m/s ($GPRMC field 7, the receiver's Doppler speed;
+            CSV column ``speed``), NaN where a fix carries none; None if no fix carries one.
     """
 
     times_s: np.ndarray
@@ -95,6 +100,7 @@ class GpsFixes:
     altitude_m: np.ndarray
     source: Path | None = None
     n_skipped: int = 0
+    speed_mps: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.times_s.shape[0])
@@ -103,6 +109,11 @@ class GpsFixes:
     def has_altitude(self) -> bool:
         """Whether any fix carries a non-zero altitude."""
         return bool(np.any(self.altitude_m != 0.0))
+
+    @property
+    def has_speed(self) -> bool:
+        """Whether every fix carries a speed over ground."""
+        return self.speed_mps is not None and bool(np.all(np.isfinite(self.speed_mps)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -241,7 +252,8 @@ def read_nmea(path: str | Path) -> GpsFixes:
     Every sentence must carry a checksum that matches (parsed by pynmea2 in strict mode).
     Lines with a bad or missing checksum, unparsable lines and sentences without a fix
     (GGA quality 0, RMC status V) are skipped and counted; a warning names the first ones.
-    A GGA and an RMC at the same time of day form one fix (GGA gives the altitude).
+    A GGA and an RMC at the same time of day form one fix (GGA gives the altitude, RMC the
+    speed over ground).
 
     Args:
         path: The ``.nmea`` file.
@@ -259,8 +271,9 @@ def read_nmea(path: str | Path) -> GpsFixes:
     except OSError as exc:
         raise RecordingError(f"{path}: cannot read GPS log: {exc}") from exc
 
-    # pass 1: valid fix sentences as (line, tod_s, lat, lon, alt | None, date | None)
-    records: list[tuple[int, float, float, float, float | None, _dt.date | None]] = []
+    # pass 1: valid fix sentences as (line, tod_s, lat, lon, alt | None, date | None,
+    # speed m/s | None)
+    records: list[tuple[int, float, float, float, float | None, _dt.date | None, float | None]] = []
     skipped: list[tuple[int, str]] = []
     for lineno, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()
@@ -284,18 +297,25 @@ def read_nmea(path: str | Path) -> GpsFixes:
             if kind == "GGA":
                 is_valid = int(msg.gps_qual or 0) > 0
                 alt = float(msg.altitude) if msg.altitude not in (None, "") else None
-                date = None
+                date, speed = None, None
             else:
                 is_valid = msg.status == "A"
                 alt = None
                 date = getattr(msg, "datestamp", None)
+                speed = (
+                    float(msg.spd_over_grnd) * KNOTS_TO_MPS
+                    if msg.spd_over_grnd not in (None, "")
+                    else None
+                )
+                if speed is not None and not (math.isfinite(speed) and speed >= 0.0):
+                    raise ValueError(f"speed over ground {msg.spd_over_grnd!r} knots")
         except (ValueError, TypeError, AttributeError) as exc:
             skipped.append((lineno, f"bad field ({exc})"))
             continue
         if not is_valid or tod_obj is None or not msg.lat or not msg.lon:
             skipped.append((lineno, "no fix"))
             continue
-        records.append((lineno, _seconds_of_day(tod_obj), lat, lon, alt, date))
+        records.append((lineno, _seconds_of_day(tod_obj), lat, lon, alt, date, speed))
 
     # pass 2: capture times. A sentence without a date (GGA) takes the date of an RMC of the
     # same time of day next to it; otherwise a jump back of the time of day by more than 12 h
@@ -308,11 +328,11 @@ def read_nmea(path: str | Path) -> GpsFixes:
                     dates[i] = records[j][5]
                     break
     first_date = next((d for d in dates if d is not None), None)
-    fixes: dict[float, list] = {}  # capture time -> [lat, lon, alt, has_alt]
+    fixes: dict[float, list] = {}  # capture time -> [lat, lon, alt, has_alt, speed]
     order: list[float] = []
     day_offset = 0.0
     last_t: float | None = None
-    for (lineno, tod, lat, lon, alt, _), date in zip(records, dates, strict=True):
+    for (lineno, tod, lat, lon, alt, _, speed), date in zip(records, dates, strict=True):
         if date is not None and first_date is not None:
             day_offset = (date - first_date).days * SECONDS_PER_DAY
         elif last_t is not None and tod + day_offset < last_t - SECONDS_PER_DAY / 2:
@@ -326,11 +346,20 @@ def read_nmea(path: str | Path) -> GpsFixes:
                     f"{path}:{lineno}: GPS time {t:.3f} s goes backwards "
                     f"(previous fix at {order[-1]:.3f} s)"
                 )
-            fixes[t] = [lat, lon, alt if alt is not None else 0.0, alt is not None]
+            fixes[t] = [
+                lat,
+                lon,
+                alt if alt is not None else 0.0,
+                alt is not None,
+                math.nan if speed is None else speed,
+            ]
             order.append(t)
-        elif alt is not None and not entry[3]:
-            entry[2] = alt
-            entry[3] = True
+        else:
+            if alt is not None and not entry[3]:
+                entry[2] = alt
+                entry[3] = True
+            if speed is not None and math.isnan(entry[4]):
+                entry[4] = speed
 
     if skipped:
         shown = "; ".join(f"line {n}: {why}" for n, why in skipped[:5])
@@ -349,6 +378,7 @@ def read_nmea(path: str | Path) -> GpsFixes:
         )
     times = np.asarray(order, dtype=np.float64)
     vals = np.asarray([fixes[t][:3] for t in order], dtype=np.float64)
+    speed_mps = np.asarray([fixes[t][4] for t in order], dtype=np.float64)
     return GpsFixes(
         times_s=times,
         latitude_deg=vals[:, 0],
@@ -356,6 +386,7 @@ def read_nmea(path: str | Path) -> GpsFixes:
         altitude_m=vals[:, 2],
         source=path,
         n_skipped=len(skipped),
+        speed_mps=None if np.all(np.isnan(speed_mps)) else speed_mps,
     )
 
 
@@ -376,6 +407,8 @@ def nmea_sentences(
     longitude_deg: Iterable[float],
     altitude_m: Iterable[float],
     *,
+    speed_mps: Iterable[float] | None = None,
+    course_deg: Iterable[float] | None = None,
     date: _dt.date = _dt.date(2014, 6, 1),
     num_sats: int = 8,
     hdop: float = 1.0,
@@ -388,6 +421,10 @@ def nmea_sentences(
         latitude_deg: (M,) degrees.
         longitude_deg: (M,) degrees.
         altitude_m: (M,) metres.
+        speed_mps: (M,) speed over ground, m/s, written to RMC in knots; None leaves the
+            field empty (unknown).
+        course_deg: (M,) course over ground, degrees clockwise from true north; None leaves
+            the field empty.
         date: The recording date (UTC); times past 86400 s roll into the next days.
         num_sats: Satellites in use written to GGA.
         hdop: Horizontal dilution of precision written to GGA.
@@ -396,8 +433,16 @@ def nmea_sentences(
     Returns:
         2 M sentences (GGA then RMC per fix), without line endings.
     """
+    times = np.atleast_1d(np.asarray(list(times_s), dtype=np.float64))
+    n = times.shape[0]
+    speeds = [""] * n if speed_mps is None else [f"{v / KNOTS_TO_MPS:.3f}" for v in speed_mps]
+    courses = [""] * n if course_deg is None else [f"{c % 360.0:.1f}" for c in course_deg]
+    if len(speeds) != n or len(courses) != n:
+        raise ValueError(f"speed_mps and course_deg must have {n} values, like times_s")
     out: list[str] = []
-    for t, lat, lon, alt in zip(times_s, latitude_deg, longitude_deg, altitude_m, strict=True):
+    for t, lat, lon, alt, sog, cog in zip(
+        times, latitude_deg, longitude_deg, altitude_m, speeds, courses, strict=True
+    ):
         # NMEA keeps centiseconds: round once, then split (59.996 s -> the next minute)
         day, cs = divmod(int(round(float(t) * 100.0)), 8640000)
         hh, cs = divmod(cs, 360000)
@@ -415,7 +460,7 @@ def nmea_sentences(
         rmc = pynmea2.RMC(
             talker,
             "RMC",
-            (hms, "A", la, la_h, lo, lo_h, "0.0", "0.0", d.strftime("%d%m%y"), "", ""),
+            (hms, "A", la, la_h, lo, lo_h, sog, cog, d.strftime("%d%m%y"), "", ""),
         )
         out.append(str(gga))
         out.append(str(rmc))
@@ -427,10 +472,11 @@ def nmea_sentences(
 
 
 def read_gps_csv(path: str | Path) -> GpsFixes:
-    """Read ``gps.csv``: header ``time,latitude,longitude[,altitude]``, one fix per row.
+    """Read ``gps.csv``: header ``time,latitude,longitude[,altitude][,speed]``, one fix per row.
 
     Args:
-        path: The CSV file; time in capture-clock seconds, angles in degrees, altitude in metres.
+        path: The CSV file; time in capture-clock seconds, angles in degrees, altitude in
+            metres, speed over ground in m/s.
 
     Returns:
         The fixes.
@@ -452,7 +498,7 @@ def read_gps_csv(path: str | Path) -> GpsFixes:
     for name in needed:
         if name not in header:
             raise RecordingError(f"{path}:1: header lacks column '{name}' (got {rows[0]})")
-    cols = needed + (["altitude"] if "altitude" in header else [])
+    cols = needed + [c for c in ("altitude", "speed") if c in header]
     idx = [header.index(c) for c in cols]
     data: list[list[float]] = []
     for lineno, row in enumerate(rows[1:], start=2):
@@ -469,6 +515,8 @@ def read_gps_csv(path: str | Path) -> GpsFixes:
                 ) from None
             if not math.isfinite(v):
                 raise RecordingError(f"{path}:{lineno}: field '{c}' is not finite: {v}")
+            if c == "speed" and v < 0:
+                raise RecordingError(f"{path}:{lineno}: field 'speed' is negative: {v}")
             vals.append(v)
         if data and vals[0] <= data[-1][0]:
             raise RecordingError(
@@ -478,8 +526,9 @@ def read_gps_csv(path: str | Path) -> GpsFixes:
     if not data:
         raise RecordingError(f"{path}: no GPS fix rows")
     arr = np.asarray(data, dtype=np.float64)
-    alt = arr[:, 3] if arr.shape[1] > 3 else np.zeros(arr.shape[0])
-    return GpsFixes(arr[:, 0], arr[:, 1], arr[:, 2], alt, source=path, n_skipped=0)
+    alt = arr[:, cols.index("altitude")] if "altitude" in cols else np.zeros(arr.shape[0])
+    speed = arr[:, cols.index("speed")] if "speed" in cols else None
+    return GpsFixes(arr[:, 0], arr[:, 1], arr[:, 2], alt, source=path, n_skipped=0, speed_mps=speed)
 
 
 def read_gps(path: str | Path) -> GpsFixes:

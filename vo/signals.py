@@ -3,6 +3,11 @@
 Symbols (one spelling each): v_O -> ``v_vo`` (VO units), omega_O -> ``omega_vo`` (rad),
 v_T -> ``v_tacho`` (m), v_G -> ``v_gt`` (m, ground truth), v_F -> ``v_fused`` (m).
 
+Beyond the paper: ``v_vo_scaled`` (m) is v_O in metres through a running scale, the ratio of
+tachometer to VO distance over a centred window (:func:`tacho_scaled_vo`). A monocular scale
+that drifts along the drive then no longer shifts the ANFIS input between the training part and
+the test route; the per-step shape still comes from the VO.
+
 Indexing. Positions ``p_0 .. p_{N-1}`` on the ground plane give N-1 steps
 ``s_k = p_{k+1} - p_k``, k = 0 .. N-2:
 
@@ -49,6 +54,9 @@ __all__ = [
     "initial_heading",
     "load_signals",
     "save_signals",
+    "SIGNAL_UNITS",
+    "speed_steps",
+    "tacho_scaled_vo",
     "training_table",
     "vo_steps",
     "wrap_angle",
@@ -60,6 +68,9 @@ INPUT_NAMES = ("omega_vo", "v_vo", "v_tacho")
 
 INPUT_UNITS = ("rad", "VO units", "m")
 """Units of the ANFIS input columns."""
+
+SIGNAL_UNITS = {"omega_vo": "rad", "v_vo": "VO units", "v_tacho": "m", "v_vo_scaled": "m"}
+"""Every per-step signal that can be an ANFIS input column, with its unit."""
 
 
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
@@ -176,6 +187,118 @@ def ground_truth_steps(
     return np.hypot(d[:, 0], d[:, 1])
 
 
+def speed_steps(
+    image_times_s: np.ndarray,
+    speed_times_s: np.ndarray,
+    speed_mps: np.ndarray,
+    *,
+    max_extrapolation_s: float = 1.0,
+    what: str = "GPS speed over ground",
+) -> np.ndarray:
+    """v_G from a speed log: the distance travelled over each image step, metres.
+
+    The speed is taken as linear between its samples (e.g. the 1 Hz speed over ground of the
+    GPS receiver's RMC sentences, which comes from the carrier Doppler shift, not from position
+    differences) and integrated exactly over each step ``[t_k, t_k+1]``. Unlike Eq. 1 on
+    interpolated 1 Hz fixes, position noise adds no length.
+
+    Args:
+        image_times_s: (N,) seconds.
+        speed_times_s: (M,) seconds, strictly increasing.
+        speed_mps: (M,) speeds, m/s, finite and >= 0.
+        max_extrapolation_s: How far outside the speed log's span images may lie (the first
+            or last segment is extended).
+        what: Name of the signal for error messages.
+
+    Returns:
+        (N-1,) metres.
+
+    Raises:
+        RecordingError: If the speeds do not cover the image times, or are not finite and >= 0.
+
+    Example:
+        >>> speed_steps(np.array([0.0, 0.5, 1.0]), np.array([0.0, 1.0]), np.array([0.0, 2.0]))
+        array([0.25, 0.75])
+    """
+    t = np.asarray(image_times_s, dtype=np.float64)
+    ts = np.asarray(speed_times_s, dtype=np.float64)
+    v = np.asarray(speed_mps, dtype=np.float64)
+    if v.shape != ts.shape or ts.ndim != 1:
+        raise RecordingError(f"{what}: need matching (M,) times and speeds")
+    if not np.all(np.isfinite(v)) or np.any(v < 0):
+        i = int(np.argmax(~np.isfinite(v) | (v < 0)))
+        raise RecordingError(f"{what}: sample {i} is not a finite speed >= 0: {v[i]}")
+    # the coverage check and its error message are interpolate_to_times'
+    interpolate_to_times(t, ts, v, max_extrapolation_s=max_extrapolation_s, what=what)
+    if ts.shape[0] == 1:
+        return np.diff(t) * v[0]
+    h = np.diff(ts)
+    cumulative = np.concatenate([[0.0], np.cumsum(0.5 * (v[:-1] + v[1:]) * h)])
+    seg = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, ts.shape[0] - 2)
+    tau = t - ts[seg]
+    slope = (v[seg + 1] - v[seg]) / h[seg]
+    distance = cumulative[seg] + v[seg] * tau + 0.5 * slope * tau * tau
+    return np.diff(distance)
+
+
+def tacho_scaled_vo(
+    v_vo: np.ndarray,
+    v_tacho_m: np.ndarray,
+    window_steps: int,
+    *,
+    is_valid: np.ndarray | None = None,
+) -> np.ndarray:
+    """v_O in metres: each step times the tachometer / VO distance ratio of a centred window.
+
+    The ratio of step k is ``sum v_tacho / sum v_vo`` over the valid steps ``k - h .. k + h``
+    (``h = window_steps // 2``, clipped at the ends). The tachometer's pulse quantisation
+    averages out over the window (about 1 pulse in ``window distance / pulse length``), while a
+    VO scale that drifts slower than the window is followed. Windows without VO motion take the
+    ratio of the nearest window that has some.
+
+    Args:
+        v_vo: (K,) VO translation, VO units.
+        v_tacho_m: (K,) tachometer translation, metres.
+        window_steps: Window length in steps (>= 1).
+        is_valid: (K,) bool, steps whose VO translation is a measurement (default all).
+
+    Returns:
+        (K,) metres.
+
+    Raises:
+        ValueError: On mismatched shapes or a window < 1.
+    """
+    vo = np.asarray(v_vo, dtype=np.float64)
+    vt = np.asarray(v_tacho_m, dtype=np.float64)
+    ok = np.ones(vo.shape, dtype=bool) if is_valid is None else np.asarray(is_valid, dtype=bool)
+    if vo.ndim != 1 or vt.shape != vo.shape or ok.shape != vo.shape:
+        raise ValueError(
+            f"v_vo, v_tacho_m and is_valid must have one shape (K,), got "
+            f"{vo.shape}, {vt.shape}, {ok.shape}"
+        )
+    if int(window_steps) != window_steps or window_steps < 1:
+        raise ValueError(f"window_steps must be a positive integer, got {window_steps}")
+    if vo.size == 0:
+        return vo.copy()
+    half = int(window_steps) // 2
+    k = np.arange(vo.shape[0])
+    lo, hi = np.clip(k - half, 0, vo.shape[0]), np.clip(k + half + 1, 0, vo.shape[0])
+
+    def window_sum(x: np.ndarray) -> np.ndarray:
+        c = np.concatenate([[0.0], np.cumsum(np.where(ok, x, 0.0))])
+        return c[hi] - c[lo]
+
+    cam, wheel = window_sum(vo), window_sum(vt)
+    moving = cam > 1e-12 * max(float(np.abs(vo).max()), 1e-300)
+    if not np.any(moving):
+        return np.zeros_like(vo)
+    ratio = np.where(moving, wheel / np.where(moving, cam, 1.0), np.nan)
+    idx = np.where(moving, k, -1)
+    np.maximum.accumulate(idx, out=idx)  # carry the previous moving window's ratio forward
+    idx[idx < 0] = int(np.argmax(moving))  # leading windows take the first moving one
+    return vo * ratio[idx]
+
+
 @dataclass(frozen=True, eq=False)
 class Signals:
     """Per-step signals of one drive: the fusion inputs and, where known, the target.
@@ -192,6 +315,8 @@ class Signals:
             for omega, the frame before them tracked); None = all.
         theta0_rad: The VO's initial heading (for route recovery in the VO frame).
         start_xz: The VO's first position (VO units).
+        v_vo_scaled: (N-1,) VO translation in metres through the running tachometer scale
+            (:func:`tacho_scaled_vo`), if computed.
     """
 
     times_s: np.ndarray
@@ -202,6 +327,7 @@ class Signals:
     is_valid: np.ndarray | None = None
     theta0_rad: float = 0.0
     start_xz: tuple[float, float] = (0.0, 0.0)
+    v_vo_scaled: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.v_vo.shape[0])
@@ -216,7 +342,25 @@ class Signals:
     @property
     def inputs(self) -> np.ndarray:
         """(N-1, 3) ANFIS inputs, columns ``INPUT_NAMES`` = (omega_vo, v_vo, v_tacho)."""
-        return np.stack([self.omega_vo, self.v_vo, self.v_tacho], axis=1)
+        return self.columns(INPUT_NAMES)
+
+    def columns(self, names: tuple[str, ...] | list[str]) -> np.ndarray:
+        """(N-1, len(names)) the named signals (keys of ``SIGNAL_UNITS``) as columns.
+
+        Raises:
+            ValueError: On an unknown name, or ``v_vo_scaled`` where it was not computed.
+        """
+        cols = []
+        for name in names:
+            if name not in SIGNAL_UNITS:
+                raise ValueError(f"unknown signal {name!r}; known: {sorted(SIGNAL_UNITS)}")
+            col = getattr(self, name)
+            if col is None:
+                raise ValueError(
+                    f"signal {name!r} was not computed (compute_signals(scale_window_steps=...))"
+                )
+            cols.append(np.asarray(col, dtype=np.float64))
+        return np.stack(cols, axis=1)
 
 
 def compute_signals(
@@ -229,6 +373,7 @@ def compute_signals(
     gt_xz_m: np.ndarray | None = None,
     vo_is_valid: np.ndarray | None = None,
     min_step: float = 0.0,
+    scale_window_steps: int | None = None,
 ) -> Signals:
     """Build the per-step signals of a drive from VO positions, wheel readings and ground truth.
 
@@ -243,6 +388,8 @@ def compute_signals(
         gt_xz_m: (M, 2) ground-truth ground-plane positions, metres (optional).
         vo_is_valid: (N,) bool, frames the VO tracked (default: all).
         min_step: See :func:`vo_steps`.
+        scale_window_steps: Also compute ``v_vo_scaled`` over windows of this many steps
+            (:func:`tacho_scaled_vo`); None: not computed.
 
     Returns:
         The signals.
@@ -276,6 +423,9 @@ def compute_signals(
         if gt_times_s is None or gt_xz_m is None:
             raise ValueError("give both gt_times_s and gt_xz_m")
         v_gt = ground_truth_steps(t, gt_times_s, gt_xz_m)
+    v_vo_scaled = None
+    if scale_window_steps is not None:
+        v_vo_scaled = tacho_scaled_vo(v_vo, v_tacho, scale_window_steps, is_valid=step_valid)
     return Signals(
         times_s=t,
         omega_vo=omega_vo,
@@ -285,6 +435,7 @@ def compute_signals(
         is_valid=step_valid,
         theta0_rad=initial_heading(p, min_step=min_step),
         start_xz=(float(p[0, 0]), float(p[0, 1])),
+        v_vo_scaled=v_vo_scaled,
     )
 
 
@@ -293,7 +444,7 @@ class TrainingTable:
     """The paper's ANFIS training table: rows (omega_vo, v_vo, v_tacho) -> target v_gt.
 
     Attributes:
-        inputs: (R, 3) float64, columns ``names``.
+        inputs: (R, C) float64, columns ``names`` (the paper's three by default).
         target: (R,) v_gt in metres.
         step_index: (R,) index k of each row's step in the drive.
         names: Column names ``("omega_vo", "v_vo", "v_tacho")``.
@@ -314,12 +465,15 @@ class TrainingTable:
         return int(self.target.shape[0])
 
 
-def training_table(signals: Signals, *, only_valid: bool = True) -> TrainingTable:
+def training_table(
+    signals: Signals, *, only_valid: bool = True, inputs: tuple[str, ...] = INPUT_NAMES
+) -> TrainingTable:
     """Rows (omega_vo, v_vo, v_tacho) -> v_gt of a drive, for ANFIS training.
 
     Args:
         signals: Signals with ``v_gt``.
         only_valid: Keep only the steps whose VO inputs are measurements.
+        inputs: The input columns, keys of ``SIGNAL_UNITS`` (default the paper's three).
 
     Returns:
         The table.
@@ -331,10 +485,13 @@ def training_table(signals: Signals, *, only_valid: bool = True) -> TrainingTabl
         raise ValueError("signals.v_gt is None: a training table needs ground truth")
     keep = signals.valid_mask if only_valid else np.ones(len(signals), dtype=bool)
     idx = np.flatnonzero(keep)
+    names = tuple(inputs)
     return TrainingTable(
-        inputs=signals.inputs[idx],
+        inputs=signals.columns(names)[idx],
         target=signals.v_gt[idx].copy(),
         step_index=idx,
+        names=names,
+        units=tuple(SIGNAL_UNITS[n] for n in names),
     )
 
 
@@ -356,6 +513,8 @@ def save_signals(path: str | Path, signals: Signals) -> None:
     }
     if signals.v_gt is not None:
         arrays["v_gt"] = signals.v_gt
+    if signals.v_vo_scaled is not None:
+        arrays["v_vo_scaled"] = signals.v_vo_scaled
 
     with atomic_path(path, make_parents=True) as tmp, tmp.open("wb") as fh:
         np.savez(fh, **arrays)
@@ -385,6 +544,7 @@ def load_signals(path: str | Path) -> Signals:
         is_valid=fields["is_valid"].astype(bool) if "is_valid" in fields else None,
         theta0_rad=float(fields.get("theta0_rad", 0.0)),
         start_xz=tuple(float(x) for x in fields.get("start_xz", (0.0, 0.0))),  # type: ignore[arg-type]
+        v_vo_scaled=fields.get("v_vo_scaled"),
     )
 
 

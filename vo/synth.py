@@ -78,7 +78,7 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-GENERATOR_VERSION = 2  # bump whenever the same settings would give other files
+GENERATOR_VERSION = 3  # bump whenever the same settings would give other files
 PAPER_FRAMES = 13_900
 PAPER_LENGTH_M = 4070.0
 
@@ -120,6 +120,9 @@ class DriveConfig:
         gps_sigma_m: horizontal GPS error std per axis, m (first-order Gauss-Markov).
         gps_sigma_up_m: vertical GPS error std, m.
         gps_tau_s: correlation time of the GPS error, s.
+        gps_speed_sigma_mps: error std per horizontal axis of the receiver's (Doppler) velocity,
+            m/s, white; the RMC speed over ground is the norm of the noisy velocity (u-blox M8
+            class receivers state 0.05 m/s).
         origin_latitude_deg: geodetic origin of the local ENU frame, degrees north.
         origin_longitude_deg: degrees east (the paper's town: -100.6842).
         origin_altitude_m: ellipsoidal height, m.
@@ -158,6 +161,7 @@ class DriveConfig:
     gps_sigma_m: float = 2.5
     gps_sigma_up_m: float = 4.0
     gps_tau_s: float = 45.0
+    gps_speed_sigma_mps: float = 0.05
     origin_latitude_deg: float = 20.5472
     origin_longitude_deg: float = -100.6842
     origin_altitude_m: float = 1750.0
@@ -202,6 +206,7 @@ class DriveConfig:
             "slip_std",
             "gps_sigma_m",
             "gps_sigma_up_m",
+            "gps_speed_sigma_mps",
             "noise_std",
             "exposure_drift",
         )
@@ -577,7 +582,11 @@ def _generate_into(
     k1 = math.floor(times[-1] / period + 1e-9)
     fix_t = np.arange(k0, k1 + 1) * period
     s_fix = np.interp(fix_t - t0, curve_t, curve_s)
-    xy_fix, _ = route.at(s_fix)
+    xy_fix, heading_fix = route.at(s_fix)
+    speed_fix = np.interp(fix_t - t0, curve_t, np.gradient(curve_s, curve_t))
+    rng_doppler = np.random.default_rng([seed, 16])
+    vel = speed_fix[:, None] * np.stack([np.cos(heading_fix), np.sin(heading_fix)], axis=-1)
+    vel = vel + rng_doppler.normal(0.0, config.gps_speed_sigma_mps, size=vel.shape)
     rng_gps = np.random.default_rng([seed, 14])
     n_fix = len(fix_t)
     err = (
@@ -602,6 +611,8 @@ def _generate_into(
         np.atleast_1d(lat),
         np.atleast_1d(lon),
         np.atleast_1d(alt),
+        speed_mps=np.hypot(vel[:, 0], vel[:, 1]),
+        course_deg=np.degrees(np.arctan2(vel[:, 0], vel[:, 1])),  # clockwise from north
         date=config.start_datetime.date(),
     )
     write_text_atomic(folder / "gps.nmea", "".join(line + "\r\n" for line in lines))

@@ -4,6 +4,7 @@ defaults:
 mf_type: gaussmf
 n_mfs: 4
 order: linear
+signals: [omega_vo, v_vo, v_tacho]
 name: Corrected_ORBSLAM2_Translation_fusion
 input_names: [ORBSLAM2_Rotation, ORBSLAM2_Translation, TACHOMETER_Translation]
 mf_names:

@@ -9,3 +9,7 @@ defaults:
 
 trainer:
   epochs: 100
+# the paper's inputs: the raw monocular translation (anfis=default feeds v_vo_scaled)
+anfis:
+  signals: [omega_vo, v_vo, v_tacho]
+  input_names: [omega_vo, v_vo, v_tacho]

@@ -9,3 +9,6 @@ reference: recording
 scale_window:
   interval: 15
   moving_factor: 10
+# v_G of a GPS reference: the receiver's speed over ground integrated over each step where every
+# fix carries one (auto), else Eq. 1 on the interpolated fixes (position, the paper's reading)
+gps_steps: auto

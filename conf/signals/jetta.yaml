@@ -8,3 +8,5 @@ slip: 0.0
 seed: 0
 # VO steps shorter than 5 % of the median step keep the previous heading (stops)
 min_step_fraction: 0.05
+# window of the running tachometer / VO distance ratio behind v_vo_scaled (10 s = 150 steps)
+scale_window_s: 10.0

@@ -185,6 +185,8 @@ def test_mf_type_choices_are_the_registry() -> None:
         "anfis.mf_type=foomf",
         "trainer.epoch=3",
         "vo.backend=orb",
+        "anfis.signals=[omega_vo,speed,v_tacho]",
+        "fusion.gps_steps=doppler",
     ],
 )
 def test_wrong_key_or_type_fails_at_composition(override: str, tmp_path: Path) -> None:
@@ -205,6 +207,9 @@ def test_capture_dataset_requires_its_root(tmp_path: Path) -> None:
         ("fusion.train_fraction=1.5", "fusion.train_fraction"),
         ("trainer.epochs=0", "trainer.epochs"),
         ("signals.min_step_fraction=1.5", "signals.min_step_fraction"),
+        ("signals.scale_window_s=0", "signals.scale_window_s"),
+        ("anfis.signals=[omega_vo,v_tacho]", "anfis.input_names"),
+        ("anfis.signals=[v_vo,v_vo,v_tacho]", "anfis.signals"),
         ("anfis=paper", None),
     ],
 )

@@ -85,11 +85,13 @@ def test_exported_fis_and_torchscript_reproduce_the_fused_translation(tiny_run) 
     folder, _ = tiny_run
     steps = _steps(folder)
     valid = steps["vo_valid"].astype(int) == 1
+    reloaded = load_fis(folder / "anfis.fis")
+    # the default config names each input after the steps.csv column (signal) that feeds it
+    assert reloaded.input_names == ["omega_vo", "v_vo_scaled", "v_tacho"]
     X = torch.tensor(
-        np.stack([steps[c].astype(float) for c in ("omega_vo", "v_vo", "v_tacho")], axis=1)[valid]
+        np.stack([steps[c].astype(float) for c in reloaded.input_names], axis=1)[valid]
     )
     expected = steps["v_anfis"].astype(float)[valid]
-    reloaded = load_fis(folder / "anfis.fis")
     with torch.no_grad():
         np.testing.assert_allclose(reloaded(X).numpy(), expected, rtol=1e-7, atol=1e-8)
         with warnings.catch_warnings():  # torch 2.x deprecates jit; the export is TorchScript
@@ -147,3 +149,24 @@ def test_resolved_config_is_written_beside_the_results(tiny_run) -> None:
     folder, _ = tiny_run
     text = (folder / "config_resolved.yaml").read_text()
     assert "mf_type: gaussmf" in text and "n_mfs: 2" in text and "${" not in text
+
+
+def test_gps_target_is_the_receivers_speed_over_ground_integrated_per_step(tiny_run) -> None:
+    from vo.datasets import open_sequence
+    from vo.signals import speed_steps
+
+    folder, metrics = tiny_run
+    steps = _steps(folder)
+    seq = open_sequence(metrics["dataset"]["root"])
+    fixes = seq.gps_fixes
+    expected = speed_steps(seq.times_s, fixes.times_s, fixes.speed_mps)
+    np.testing.assert_allclose(steps["v_gt"].astype(float), expected, rtol=1e-8, atol=1e-9)
+    floor = metrics["reference_floor"]
+    assert floor["recording_steps"] == "gps_speed"
+    # Eq. 1 on 1 Hz fixes with metres of correlated error is far noisier per step
+    from vo.metrics import per_step_mae
+    from vo.signals import ground_truth_steps
+
+    v_pos = ground_truth_steps(seq.times_s, seq.ground_truth.times_s, seq.ground_truth.xz_m)
+    exact = steps["v_exact"].astype(float)
+    assert floor["mae_pct"] < per_step_mae(v_pos, exact).mae_pct / 2

@@ -168,3 +168,33 @@ def test_nmea_time_rounds_to_centiseconds_across_minute_and_day(tmp_path):
     times = np.array([59.996, 86399.999, 86400.004 + 3600.0])
     _write_nmea(tmp_path / "a.nmea", times, np.zeros((3, 3)))
     np.testing.assert_allclose(read_nmea(tmp_path / "a.nmea").times_s, [60.0, 86400.0, 90000.0])
+
+
+def test_rmc_speed_over_ground_round_trips_in_knots(tmp_path):
+    times = np.arange(5.0) + 3600.0
+    enu = np.zeros((5, 3))
+    enu[:, 0] = np.arange(5.0) * 4.0
+    speed = np.array([0.0, 3.9, 4.0, 4.1, 12.3456])
+    lat, lon, alt = enu_to_geodetic(enu[:, 0], enu[:, 1], enu[:, 2], ORIGIN)
+    lines = nmea_sentences(times, lat, lon, alt, speed_mps=speed, course_deg=np.full(5, 90.0))
+    assert lines[1].split(",")[7:9] == [f"{0.0:.3f}", "90.0"]
+    (tmp_path / "gps.nmea").write_text("\n".join(lines) + "\n")
+    fixes = read_nmea(tmp_path / "gps.nmea")
+    assert fixes.has_speed
+    # written with 3 decimals of a knot: 0.0005 kn = 0.26 mm/s
+    np.testing.assert_allclose(fixes.speed_mps, speed, atol=3e-4)
+
+
+def test_rmc_without_speed_leaves_it_unknown(tmp_path):
+    _write_nmea(tmp_path / "gps.nmea", np.arange(3.0), np.zeros((3, 3)))
+    fixes = read_nmea(tmp_path / "gps.nmea")
+    assert fixes.speed_mps is None and not fixes.has_speed
+
+
+def test_gps_csv_speed_column_and_a_negative_speed_names_its_line(tmp_path):
+    path = tmp_path / "gps.csv"
+    path.write_text("time,latitude,longitude,speed\n0,20.5,-100.6,1.5\n1,20.5,-100.6,2.5\n")
+    np.testing.assert_allclose(read_gps_csv(path).speed_mps, [1.5, 2.5])
+    path.write_text("time,latitude,longitude,speed\n0,20.5,-100.6,1.5\n1,20.5,-100.6,-2\n")
+    with pytest.raises(RecordingError, match=r"gps.csv:3: field 'speed' is negative"):
+        read_gps_csv(path)

@@ -13,6 +13,10 @@ from vo.signals import (
     ground_truth_steps,
     headings,
     initial_heading,
+    load_signals,
+    save_signals,
+    speed_steps,
+    tacho_scaled_vo,
     training_table,
     vo_steps,
     wrap_angle,
@@ -196,3 +200,80 @@ def test_signals_round_trip_through_npz_and_table_csv(tmp_path):
     np.testing.assert_array_equal(m[:, 3], sig.v_gt)
     with pytest.raises(RecordingError, match="cannot read signals"):
         load_signals(tmp_path / "missing.npz")
+
+
+def test_speed_steps_integrate_the_linear_speed_exactly():
+    ts = np.arange(11.0)
+    speed = 1.0 + 0.1 * ts**2
+    t = np.linspace(0.2, 9.7, 300)
+    # the piecewise-linear speed's integral from 0 to t, by its closed form per segment
+    i = np.minimum(t.astype(int), 9)
+    tau = t - i
+    cumulative = np.concatenate([[0.0], np.cumsum(0.5 * (speed[:-1] + speed[1:]))])
+    distance = cumulative[i] + speed[i] * tau + 0.5 * (speed[i + 1] - speed[i]) * tau**2
+    np.testing.assert_allclose(speed_steps(t, ts, speed), np.diff(distance), rtol=1e-12)
+    # a constant speed gives speed x step duration, also from a single sample
+    np.testing.assert_allclose(speed_steps(t, ts, np.full(11, 2.0)), 2.0 * np.diff(t))
+    np.testing.assert_allclose(speed_steps([3.0, 3.5], [3.2], [4.0]), [2.0])
+
+
+def test_speed_steps_reject_a_log_that_misses_the_images_or_a_negative_speed():
+    with pytest.raises(RecordingError, match="does not overlap"):
+        speed_steps(np.array([0.0, 5.0]), np.array([0.0, 1.0]), np.array([1.0, 1.0]))
+    with pytest.raises(RecordingError, match="sample 1 is not a finite speed"):
+        speed_steps(np.array([0.0, 1.0]), np.array([0.0, 1.0]), np.array([1.0, -1.0]))
+
+
+def test_tacho_scaled_vo_follows_a_drifting_scale_and_averages_the_pulses():
+    k = np.arange(3000)
+    v_true = 0.3 + 0.1 * np.sin(k / 200.0)
+    vo_scale = 0.5 * (1.0 + 0.1 * k / k[-1])  # the monocular scale drifts by 10 %
+    v_vo = v_true * vo_scale
+    pulses = np.floor(np.cumsum(v_true) / 0.248)  # an 8-magnet tachometer's counts
+    v_tacho = np.diff(np.concatenate([[0.0], pulses])) * 0.248
+    scaled = tacho_scaled_vo(v_vo, v_tacho, 151)
+    # each step is within 1 % of the truth away from the ends; the raw ratio drifts 10 %
+    np.testing.assert_allclose(scaled[100:-100], v_true[100:-100], rtol=0.01)
+    assert np.abs(v_tacho / v_true - 1.0).max() > 0.5  # the per-step pulses are far coarser
+
+
+def test_tacho_scaled_vo_skips_invalid_steps_and_carries_the_ratio_over_stops():
+    v_vo = np.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])
+    v_tacho = 2.0 * v_vo
+    scaled = tacho_scaled_vo(v_vo, v_tacho, 3)
+    np.testing.assert_allclose(scaled, 2.0 * v_vo)
+    # an invalid step's (bridged) VO length takes no part in the ratios
+    v_vo_bad = v_vo.copy()
+    v_vo_bad[1] = 50.0
+    ok = np.ones(8, dtype=bool)
+    ok[1] = False
+    np.testing.assert_allclose(tacho_scaled_vo(v_vo_bad, v_tacho, 3, is_valid=ok)[6:], 2.0)
+    with pytest.raises(ValueError, match="window_steps"):
+        tacho_scaled_vo(v_vo, v_tacho, 0)
+    with pytest.raises(ValueError, match="one shape"):
+        tacho_scaled_vo(v_vo, v_tacho[:-1], 3)
+
+
+def test_scaled_vo_is_a_named_column_and_round_trips(tmp_path):
+    t = np.arange(40) * 0.1
+    gt_xz = np.stack([np.zeros(40), 1.5 * np.arange(40)], axis=1)
+    sig = compute_signals(
+        0.2 * gt_xz,
+        t,
+        v_tacho_m=np.full(39, 1.5),
+        gt_times_s=t,
+        gt_xz_m=gt_xz,
+        scale_window_steps=9,
+    )
+    np.testing.assert_allclose(sig.v_vo_scaled, 1.5)
+    table = training_table(sig, inputs=("omega_vo", "v_vo_scaled", "v_tacho"))
+    assert table.names == ("omega_vo", "v_vo_scaled", "v_tacho")
+    assert table.units == ("rad", "m", "m")
+    np.testing.assert_allclose(table.inputs[:, 1], 1.5)
+    save_signals(tmp_path / "s.npz", sig)
+    np.testing.assert_array_equal(load_signals(tmp_path / "s.npz").v_vo_scaled, sig.v_vo_scaled)
+    plain = compute_signals(0.2 * gt_xz, t, v_tacho_m=np.full(39, 1.5))
+    with pytest.raises(ValueError, match="'v_vo_scaled' was not computed"):
+        plain.columns(["v_vo_scaled"])
+    with pytest.raises(ValueError, match="unknown signal 'speed'"):
+        plain.columns(["speed"])

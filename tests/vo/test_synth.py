@@ -327,6 +327,27 @@ def test_gps_nmea_has_valid_checksums_and_plausible_error(drive):
     assert 0.05 < err.max() < 6 * config.gps_sigma_m
 
 
+def test_gps_rmc_speed_and_course_are_the_true_motion_within_the_doppler_noise(drive):
+    folder, config = drive
+    from vo.gps import read_nmea
+
+    fixes = read_nmea(folder / "gps.nmea")
+    assert fixes.has_speed
+    t_gt, T = _gt(folder)
+    xy = T[:, :2, 3]
+    vel = np.gradient(xy, t_gt, axis=0)  # central differences of the exact 15 Hz track
+    true_vel = np.stack([np.interp(fixes.times_s, t_gt, vel[:, k]) for k in (0, 1)], axis=1)
+    true_speed = np.linalg.norm(true_vel, axis=1)
+    # 4 sigma of the Doppler noise plus the finite-difference error of an accelerating car
+    assert np.abs(fixes.speed_mps - true_speed).max() < 4 * config.gps_speed_sigma_mps + 0.05
+    lines = (folder / "gps.nmea").read_text().splitlines()
+    course = np.array([float(ln.split(",")[8]) for ln in lines if ln.startswith("$GPRMC")])
+    moving = true_speed > 1.0
+    true_course = np.degrees(np.arctan2(true_vel[:, 0], true_vel[:, 1])) % 360.0
+    diff = (course - true_course + 180.0) % 360.0 - 180.0
+    assert moving.any() and np.abs(diff[moving]).max() < 10.0
+
+
 def test_gauss_markov_error_has_the_stated_std_and_correlation_time():
     e = gauss_markov(40_000, 1.0, 2.5, 45.0, np.random.default_rng(0))
     assert e.std() == pytest.approx(2.5, rel=0.1)
