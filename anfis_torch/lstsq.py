@@ -36,6 +36,15 @@ Ridge path. `solve_ridge_path` solves one Gram for K ridges at once (K Cholesky 
 same scaled Gram, batched); `choose_ridge` picks, per system, the ridge whose solution has the
 lowest checking RMSE (hybrid training's ridge="auto", over `DEFAULT_RIDGE_GRID` by default).
 
+Grid Gram. For the full grid rule base with product firing and "wtaver" (wbar_r = prod_i
+nbar_i,r_i with nbar_i the per-input normalised degrees), `grid_normal_equations` forms A^T A
+and A^T y without A: an entry G[(u, c), (v, d)] = sum_n prod_i nbar_i,u_i nbar_i,v_i x1_c x1_d
+depends on each input only through the UNORDERED pair {u_i, v_i} and on the columns through
+{c, d}, so G is gathered from one small product H = L^T R, L = the row-wise Kronecker product
+of the pair products of inputs 1..n-1, R = that of input n and of [x, 1]. For 3 inputs with
+4 MFs and linear consequents, L and R have 100 columns: 100 x 100 x N multiply-adds instead of
+256 x 256 x N (6.5x fewer), and no N x 256 design matrix.
+
 `normal_equations` and `solve_normal_equations` are the two halves of `solve_consequents`;
 `fold_normal_equations` forms the k training systems of a k-fold split that shares one design
 matrix (shared premises) from one pass over the data, as total minus held-out Gram.
@@ -46,6 +55,7 @@ never edits its inputs.
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Sequence
 from typing import Literal, NamedTuple
@@ -62,6 +72,7 @@ __all__ = [
     "consequent_design_matrix",
     "default_ridge",
     "fold_normal_equations",
+    "grid_normal_equations",
     "normal_equations",
     "pooling_matrix",
     "scatter_solution",
@@ -209,6 +220,99 @@ def normal_equations(A: Tensor, y: Tensor) -> tuple[Tensor, Tensor]:
     """
     At = A.transpose(-1, -2)
     return At @ A, (At @ y.unsqueeze(-1)).squeeze(-1)
+
+
+@torch.no_grad()
+def grid_normal_equations(
+    normalized_degrees: Tensor,
+    X: Tensor,
+    y: Tensor,
+    *,
+    is_linear: bool = True,
+    sample_weight: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Normal equations of a full-grid, product, "wtaver" model without its design matrix.
+
+    Equal (to rounding) to `normal_equations(consequent_design_matrix(wbar, X), y)` with
+    wbar_r = prod_i nbar[..., i, r_i] over the rules of `anfis_torch.model.grid_rules` (last
+    input fastest); see the module docstring ("Grid Gram") for the method.
+
+    Args:
+        normalized_degrees: (..., N, n_inputs, K) per-input normalised MF degrees
+            nbar_i,j = mu_i,j / sum_j mu_i,j (0 where that sum is 0).
+        X: (..., N, n_inputs) inputs.
+        y: (..., N) targets.
+        is_linear: linear consequents (unknowns [a_1..a_n, c] per rule) or constant ([c]).
+        sample_weight: (..., N) non-negative sample weights, or None.
+
+    Returns:
+        (Gram (..., P, P), right-hand side (..., P)), P = K**n_inputs * (n_inputs + 1) (linear)
+        or K**n_inputs (constant), unknowns ordered as in `consequent_design_matrix`.
+
+    Example:
+        >>> nb = torch.rand(30, 3, 2, dtype=torch.float64)
+        >>> nb = nb / nb.sum(-1, keepdim=True)
+        >>> G, b = grid_normal_equations(nb, torch.rand(30, 3, dtype=torch.float64),
+        ...                              torch.rand(30, dtype=torch.float64))
+        >>> G.shape
+        torch.Size([32, 32])
+    """
+    n_in, k = normalized_degrees.shape[-2], normalized_degrees.shape[-1]
+    x1 = torch.cat([X, torch.ones_like(X[..., :1])], dim=-1) if is_linear else None
+    cols = _pair_products(x1) if x1 is not None else torch.ones_like(X[..., :1])  # (..., N, Pc)
+    if sample_weight is not None:
+        cols = cols * sample_weight.unsqueeze(-1)
+    left = None
+    for i in range(n_in - 1):
+        pi = _pair_products(normalized_degrees[..., i, :])  # (..., N, Pk)
+        left = pi if left is None else (left.unsqueeze(-1) * pi.unsqueeze(-2)).flatten(-2)
+    if left is None:
+        left = torch.ones_like(X[..., :1])
+    last = _pair_products(normalized_degrees[..., n_in - 1, :])
+    right = (last.unsqueeze(-1) * cols.unsqueeze(-2)).flatten(-2)
+    H = left.transpose(-1, -2) @ right  # (..., Pk**(n-1), Pk * Pc)
+    index = _grid_gram_index(n_in, k, x1.shape[-1] if x1 is not None else 1, str(X.device))
+    gram = H.flatten(-2)[..., index]
+    # right-hand side: sum_n wbar_u x1_c y, with wbar built by outer products of nbar
+    wbar = normalized_degrees[..., 0, :]
+    for i in range(1, n_in):
+        wbar = (wbar.unsqueeze(-1) * normalized_degrees[..., i, :].unsqueeze(-2)).flatten(-2)
+    ty = y if sample_weight is None else y * sample_weight
+    tail = x1 * ty.unsqueeze(-1) if x1 is not None else ty.unsqueeze(-1)
+    rhs = (wbar.transpose(-1, -2) @ tail).flatten(-2)
+    return gram, rhs
+
+
+def _pair_products(v: Tensor) -> Tensor:
+    """v_a v_b for a <= b (row-major upper triangle): (..., m) -> (..., m (m + 1) / 2)."""
+    m = v.shape[-1]
+    return torch.cat([v[..., a : a + 1] * v[..., a:] for a in range(m)], dim=-1)
+
+
+@functools.lru_cache(maxsize=16)
+def _grid_gram_index(n_in: int, k: int, n_cols: int, device: str) -> Tensor:
+    """(P, P) flat index into H of `grid_normal_equations` for every Gram entry."""
+    pk = k * (k + 1) // 2
+    pc = n_cols * (n_cols + 1) // 2
+
+    def pair_id(m: int) -> Tensor:
+        ids = torch.empty(m, m, dtype=torch.long)
+        iu = torch.triu_indices(m, m)
+        ids[iu[0], iu[1]] = torch.arange(iu.shape[1])
+        ids[iu[1], iu[0]] = torch.arange(iu.shape[1])
+        return ids
+
+    pid_k = pair_id(k)
+    pid_c = pair_id(n_cols)
+    # rule r's MF index per input, last input fastest: (R, n_in)
+    digits = torch.cartesian_prod(*[torch.arange(k)] * n_in).reshape(-1, n_in)
+    left = torch.zeros(digits.shape[0], digits.shape[0], dtype=torch.long)
+    for i in range(n_in - 1):
+        left = left * pk + pid_k[digits[:, i, None], digits[None, :, i]]
+    last = pid_k[digits[:, -1, None], digits[None, :, -1]]  # (R, R)
+    flat = (left * (pk * pc) + last * pc)[:, :, None, None] + pid_c[None, None, :, :]
+    n_p = digits.shape[0] * n_cols
+    return flat.permute(0, 2, 1, 3).reshape(n_p, n_p).to(device)
 
 
 @torch.no_grad()

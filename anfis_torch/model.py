@@ -546,6 +546,17 @@ class ANFIS(nn.Module):
             and not self._any_or
             and self._is_identity_output
         )
+        # `anfis_torch.lstsq.grid_normal_equations` applies (any number of inputs): the same
+        # rule base with consequents all linear or all constant.
+        self._has_grid_gram = (
+            self._is_grid
+            and and_method == "prod"
+            and defuzz_method == "wtaver"
+            and not self._has_weights
+            and not self._any_or
+            and self._is_identity_output
+            and len(set(out_types)) == 1
+        )
 
     # -- construction ----------------------------------------------------------------------
 
@@ -972,9 +983,16 @@ class ANFIS(nn.Module):
         """
         if not self._is_factorised:
             return self._firing(degrees)[1]
+        return firing_strengths(self._normalized_degrees(degrees), self.gather_index, grid=True)
+
+    def _normalized_degrees(self, degrees: Tensor) -> Tensor:
+        """Per-input normalised degrees mu_i,j / sum_j mu_i,j (0 where the sum is 0).
+
+        For the rule bases of `_has_grid_gram`, wbar_r = prod_i of these (see
+        `_normalized_firing`).
+        """
         s = degrees.sum(dim=-1, keepdim=True)
-        inv = torch.where(s > 0, s, torch.full_like(s, math.inf)).reciprocal()
-        return firing_strengths(degrees * inv, self.gather_index, grid=True)
+        return degrees * torch.where(s > 0, s, torch.full_like(s, math.inf)).reciprocal()
 
     def _firing(self, degrees: Tensor) -> tuple[Tensor, Tensor]:
         """(firing strengths, normalised firing strengths) from MF degrees; unvalidated."""

@@ -65,6 +65,7 @@ from anfis_torch.lstsq import (
     RidgeTarget,
     choose_ridge,
     default_ridge,
+    grid_normal_equations,
     normal_equations,
     pooling_matrix,
     scatter_solution,
@@ -466,8 +467,7 @@ class _HybridEpoch:
         mu = m._degrees_of(self.X, self.mf_params)  # the one graph the premise gradient needs
         self.check_degrees = None
         with torch.no_grad():
-            wbar = m._normalized_firing(mu.detach())
-            gram, rhs = normal_equations(m.design_matrix(self.X, wbar), self.y)
+            gram, rhs = _consequent_normal_equations(m, mu.detach(), self.X, self.y)
             if self.ridge.grid is not None:
                 mu_c = self._check_degrees()
                 A_c = m.design_matrix(self.X_check, m._normalized_firing(mu_c))
@@ -994,6 +994,34 @@ def _check_weight(weight: Tensor | None, like: Tensor, name: str) -> Tensor:
     return weight.to(like.dtype)
 
 
+# Below this many multiply-adds of A^T A (N P^2), forming A and one matrix product is faster
+# than `grid_normal_equations`' few dozen small operations (measured: Mackey-Glass, N P^2 =
+# 3.2e6, 0.28 vs 0.60 ms; the paper-shaped problem, 6.4e8, 25 vs 10 ms).
+_GRID_GRAM_MIN_WORK = 2e7
+
+
+def _consequent_normal_equations(
+    model: ANFIS, degrees: Tensor, X: Tensor, y: Tensor, weight: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
+    """(A^T W A, A^T W y) of the consequents' least squares from detached MF degrees."""
+    n, p = X.shape[-2], model.n_consequent_params
+    if model._has_grid_gram and n * p * p >= _GRID_GRAM_MIN_WORK:
+        return grid_normal_equations(
+            model._normalized_degrees(degrees),
+            X,
+            y,
+            is_linear=model._all_linear,
+            sample_weight=weight,
+        )
+    wbar = model._normalized_firing(degrees)
+    if weight is None:
+        return normal_equations(model.design_matrix(X, wbar), y)
+    # Sample weights enter as sqrt(w) on the rows; folding them into wbar before the outer
+    # product avoids a pass over the (..., N, P) design matrix.
+    root = weight.sqrt()
+    return normal_equations(model.design_matrix(X, wbar * root.unsqueeze(-1)), y * root)
+
+
 def _batched_hybrid_evaluate(
     model: ANFIS,
     X: Tensor,
@@ -1014,12 +1042,7 @@ def _batched_hybrid_evaluate(
     mu = m._degrees_of(X, params)
     chosen = None
     with torch.no_grad():
-        wbar = m._normalized_firing(mu.detach())
-        # Sample weights enter as sqrt(w) on the rows; folding them into wbar before the outer
-        # product avoids a pass over the (B, N, P) design matrix.
-        root = w.sqrt()
-        A = m.design_matrix(X, wbar * root.unsqueeze(-1))
-        gram, rhs = normal_equations(A, y * root)
+        gram, rhs = _consequent_normal_equations(m, mu.detach(), X, y, w)
         if check_data is not None and ridge.grid is not None:
             Xc, yc, wc = check_data
             mu_c = m._degrees_of(Xc, None if params is None else params.detach())

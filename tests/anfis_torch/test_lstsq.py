@@ -282,3 +282,39 @@ def test_ridge_path_and_pool_refuse_bad_arguments():
         solve_ridge_path(G, b, [1.0, -1.0])
     with pytest.raises(ValueError, match="pool"):
         solve_normal_equations(G, b, pool=torch.ones(3, 1, dtype=torch.float64))
+
+
+@pytest.mark.parametrize(
+    ("n_mfs", "n_inputs", "order"),
+    [(4, 3, "linear"), (2, 4, "linear"), (3, 2, "constant"), (3, 1, "linear")],
+)
+def test_grid_normal_equations_equal_those_of_the_design_matrix(n_mfs, n_inputs, order, dtype):
+    from anfis_torch.lstsq import grid_normal_equations, normal_equations
+
+    gen = torch.Generator().manual_seed(n_mfs * 10 + n_inputs)
+    X = torch.rand(90, n_inputs, generator=gen, dtype=torch.float64).to(dtype)
+    y = torch.randn(90, generator=gen, dtype=torch.float64).to(dtype)
+    model = ANFIS.from_data(X, n_mfs=n_mfs, mf_type="gbellmf", order=order, dtype=dtype)
+    mu = model.degrees(X).detach()
+    mu[:5, 0] = 0.0  # an input whose MFs all give 0: wbar = 0 for those samples
+    nbar = model._normalized_degrees(mu)
+    wbar = model._firing(mu)[1].detach()
+    expected = normal_equations(model.design_matrix(X, wbar), y)
+    got = grid_normal_equations(nbar, X, y, is_linear=order == "linear")
+    tol = {"rtol": 1e-12, "atol": 1e-12} if dtype == torch.float64 else {"rtol": 1e-5, "atol": 1e-5}
+    torch.testing.assert_close(got[0], expected[0], **tol)
+    torch.testing.assert_close(got[1], expected[1], **tol)
+    # sample weights and a leading batch dimension
+    w = torch.rand(2, 90, generator=gen, dtype=torch.float64).to(dtype)
+    got_b = grid_normal_equations(
+        nbar.expand(2, -1, -1, -1),
+        X.expand(2, -1, -1),
+        y.expand(2, -1),
+        is_linear=order == "linear",
+        sample_weight=w,
+    )
+    for b in range(2):
+        root = w[b].sqrt()
+        exp_b = normal_equations(model.design_matrix(X, wbar * root[:, None]), y * root)
+        torch.testing.assert_close(got_b[0][b], exp_b[0], **tol)
+        torch.testing.assert_close(got_b[1][b], exp_b[1], **tol)

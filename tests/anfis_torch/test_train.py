@@ -499,3 +499,25 @@ def test_sklearn_estimator_passes_the_ridge_options_through():
     assert len(est.history_.ridge) == 2 and est.history_.ridge[0] > 1e-6
     with pytest.raises(DataError, match="X_check"):
         ANFISRegressor(n_mfs=2, epochs=1, ridge="auto").fit(X, y)
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_grid_gram_path_trains_like_the_design_matrix_path(monkeypatch, batched):
+    import anfis_torch.train as train_mod
+
+    X, y, Xc, yc = _over_parameterised(0.1, n=120)
+    runs = []
+    for threshold in (math.inf, 0.0):  # design matrix, then grid Gram for every size
+        monkeypatch.setattr(train_mod, "_GRID_GRAM_MIN_WORK", threshold)
+        model = ANFIS.from_data(X, n_mfs=2, mf_type="gbellmf", y=y)
+        if batched:
+            model = ANFIS.stack([model, ANFIS.from_data(X, n_mfs=2, mf_type="gbellmf", y=y)])
+            w = torch.ones(2, 120, dtype=X.dtype)
+            w[1, ::3] = 0.0
+            h = fit_batched(
+                model, X.expand(2, -1, -1), y.expand(2, -1), epochs=5, weight=w, progress=False
+            )[1]
+        else:
+            h = fit(model, X, y, epochs=5, X_check=Xc, y_check=yc, progress=False)
+        runs.append(h)
+    assert runs[1].train_rmse == pytest.approx(runs[0].train_rmse, rel=1e-9)
