@@ -589,7 +589,9 @@ def _solve(
         theta_s = _robust_solve(gram_k, rhs_k)
     else:
         theta_s = torch.cholesky_solve(rhs_k.unsqueeze(-1), factor).squeeze(-1)
-    theta = theta_s * (inv if squeeze else inv.unsqueeze(-2))
+    theta = theta_s / (
+        scale if squeeze else scale.unsqueeze(-2)
+    )  # divide, as always: same rounding
     if pool is not None:
         theta = theta[..., n0:] + theta[..., :n0] @ pool.to(theta.dtype).transpose(-1, -2)
     return theta

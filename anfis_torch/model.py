@@ -198,7 +198,9 @@ def normalize_firing(firing: Tensor, defuzz_method: DefuzzMethod = "wtaver") -> 
     return firing * inv
 
 
-def rule_outputs(X: Tensor, consequents: Tensor, rule_output: Tensor | None = None) -> Tensor:
+def rule_outputs(
+    X: Tensor, consequents: Tensor, rule_output: Tensor | None = None, *, x1: Tensor | None = None
+) -> Tensor:
     """Consequent value of every rule (layer 4): z = a . x + c of the rule's output MF.
 
     Args:
@@ -206,11 +208,13 @@ def rule_outputs(X: Tensor, consequents: Tensor, rule_output: Tensor | None = No
         consequents: output-MF parameters [a_1, ..., a_n, c], (..., M, n_inputs + 1); constant
             output MFs have a = 0.
         rule_output: (R,) long, 0-based output MF of each rule; None means rule r -> MF r.
+        x1: (..., N, n_inputs + 1) the precomputed [X, 1] (e.g. once per training run), or None.
 
     Returns:
         (..., N, R) rule outputs.
     """
-    x1 = torch.cat([X, torch.ones_like(X[..., :1])], dim=-1)
+    if x1 is None:
+        x1 = torch.cat([X, torch.ones_like(X[..., :1])], dim=-1)
     z = x1 @ consequents.transpose(-1, -2)  # [x, 1] . [a, c]: one product, no broadcast add
     return z if rule_output is None else z.index_select(-1, rule_output)
 
@@ -272,7 +276,9 @@ def _contract_last(acc: Tensor, mu: Tensor) -> Tensor:
     return _ContractLast.apply(acc, mu)
 
 
-def grid_output(degrees: Tensor, X: Tensor, consequents: Tensor) -> tuple[Tensor, Tensor]:
+def grid_output(
+    degrees: Tensor, X: Tensor, consequents: Tensor, *, x1: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
     """Layers 2-5 at once for the full grid rule base with prod AND and "wtaver".
 
     For the grid of `grid_rules` (K MFs per input, rule r = (j_1, ..., j_n), last input
@@ -291,6 +297,7 @@ def grid_output(degrees: Tensor, X: Tensor, consequents: Tensor) -> tuple[Tensor
         degrees: (..., N, n_inputs, K) MF degrees.
         X: (..., N, n_inputs) inputs.
         consequents: (..., K**n_inputs, n_inputs + 1) output-MF parameters [a_1, ..., a_n, c].
+        x1: (..., N, n_inputs + 1) the precomputed [X, 1], or None.
 
     Returns:
         (sum_r w_r z_r / sum_r w_r, sum_r w_r), each (..., N); the ratio is 0 where the total
@@ -299,7 +306,8 @@ def grid_output(degrees: Tensor, X: Tensor, consequents: Tensor) -> tuple[Tensor
     n_in, k = degrees.shape[-2], degrees.shape[-1]
     # z = [x, 1] @ [a, c]^T: one matrix product (measured ~2.5x faster on CPU than addmm with
     # its broadcast bias, and its backward is one product too)
-    x1 = torch.cat([X, torch.ones_like(X[..., :1])], dim=-1)
+    if x1 is None:
+        x1 = torch.cat([X, torch.ones_like(X[..., :1])], dim=-1)
     acc = x1 @ consequents.transpose(-1, -2)
     for i in range(n_in - 1, -1, -1):
         acc = _contract_last(acc.unflatten(-1, (-1, k)), degrees[..., i, :])
@@ -532,6 +540,7 @@ class ANFIS(nn.Module):
         self._has_weights = not all(w == 1.0 for w in weights) or not bool(active.all())
         self._is_identity_output = r_out == list(range(1, n_out + 1))
         self._all_linear = bool(linear_mask.all())
+        self._n_consequent_params = int(linear_mask.sum())
         self._any_or = 2 in conns
         self._is_grid = len(set(n_mfs)) == 1 and antecedents == grid_rules(n_mfs)
         # `grid_output` applies: full grid, prod AND, unit weights, one output MF per rule. With
@@ -546,6 +555,9 @@ class ANFIS(nn.Module):
             and not self._any_or
             and self._is_identity_output
         )
+        # the one MF type of every input (equal counts), looked up once: `_stacked_mf_params`
+        uniform = self._uniform_type()
+        self._uniform_mf = MF_TYPES[uniform] if uniform is not None else None
         # `anfis_torch.lstsq.grid_normal_equations` applies (any number of inputs): the same
         # rule base with consequents all linear or all constant.
         self._has_grid_gram = (
@@ -865,7 +877,7 @@ class ANFIS(nn.Module):
     @property
     def n_consequent_params(self) -> int:
         """Number of free consequent parameters (the least-squares unknowns)."""
-        return int(self.consequent_mask.sum())
+        return self._n_consequent_params
 
     def premise_parameters(self) -> list[nn.Parameter]:
         """The MF (premise) parameters, in a fixed order."""
@@ -889,17 +901,17 @@ class ANFIS(nn.Module):
         and checking data of one epoch) saves the mapping's operations; None when the inputs'
         MF types or counts differ (the per-input modules are used then).
         """
-        uniform = self._uniform_type()
+        uniform = self._uniform_mf
         if uniform is None:
             return None
-        free = torch.stack([module.free[uniform] for module in self.mfs], dim=-3)
-        params = MF_TYPES[uniform].from_free(free)
+        free = torch.stack([module.free[uniform.name] for module in self.mfs], dim=-3)
+        params = uniform.from_free(free)
         return params.unsqueeze(-4) if self.batch_size is not None else params
 
     def _degrees_of(self, X: Tensor, params: Tensor | None) -> Tensor:
         """`degrees` with the parameters of `_stacked_mf_params` (None: per-input modules)."""
         if params is not None:
-            return MF_TYPES[self.mfs[0].groups[0][0]].fn(X.unsqueeze(-1), params)
+            return self._uniform_mf.fn(X.unsqueeze(-1), params)  # type: ignore[union-attr]
         per_input = [module(X[..., i]) for i, module in enumerate(self.mfs)]
         k = max(d.shape[-1] for d in per_input)
         if any(d.shape[-1] != k for d in per_input):
@@ -951,12 +963,17 @@ class ANFIS(nn.Module):
         cons = self.effective_consequents() if consequents is None else consequents
         return self._output_of(self.degrees(X), X, cons)
 
-    def _output_of(self, degrees: Tensor, X: Tensor, consequents: Tensor) -> Tensor:
-        """Outputs (..., N) from MF degrees (layers 2-5), factorised when the rule base allows."""
+    def _output_of(
+        self, degrees: Tensor, X: Tensor, consequents: Tensor, x1: Tensor | None = None
+    ) -> Tensor:
+        """Outputs (..., N) from MF degrees (layers 2-5), factorised when the rule base allows.
+
+        `x1` is the precomputed [X, 1] (trainers form it once per run), or None.
+        """
         if not self._is_factorised:
             w, wbar = self._firing(degrees)
-            return self._output(w, wbar, self._rule_outputs(X, consequents))
-        y, total = grid_output(degrees, X, consequents)
+            return self._output(w, wbar, self._rule_outputs(X, consequents, x1))
+        y, total = grid_output(degrees, X, consequents, x1=x1)
         return torch.where(total > 0, y, self._mid_range(y))
 
     def _mid_range(self, like: Tensor) -> Tensor | float:
@@ -1008,9 +1025,9 @@ class ANFIS(nn.Module):
         )
         return w, normalize_firing(w, self.defuzz_method)
 
-    def _rule_outputs(self, X: Tensor, consequents: Tensor) -> Tensor:
+    def _rule_outputs(self, X: Tensor, consequents: Tensor, x1: Tensor | None = None) -> Tensor:
         index = None if self._is_identity_output else self.rule_output_index
-        return rule_outputs(X, consequents, index)
+        return rule_outputs(X, consequents, index, x1=x1)
 
     def _output(self, firing: Tensor, normalized: Tensor, rule_z: Tensor) -> Tensor:
         if self.member_ranges is None or self.defuzz_method != "wtaver":

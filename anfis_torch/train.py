@@ -460,6 +460,11 @@ class _HybridEpoch:
         self.grads: tuple[Tensor, ...] | None = None
         self.mf_params: Tensor | None = None
         self.check_degrees: Tensor | None = None
+        # fixed for the run: [X, 1] of both data sets, and the consequents' shape
+        self.x1 = _with_ones(X)
+        self.x1_check = _with_ones(X_check) if X_check is not None else None
+        self.cons_shape = tuple(model.consequents.shape)
+        self.all_params = list(model.parameters())
 
     def evaluate(self) -> tuple[float, Any]:
         m = self.model
@@ -476,13 +481,16 @@ class _HybridEpoch:
                 self.ridge_used = float(choice.ridge)
             else:
                 theta = solve_normal_equations(gram, rhs, ridge=self.ridge.value, pool=self.pool)
-            m.consequents.copy_(scatter_solution(theta, m.consequent_mask))
-        out = m._output_of(mu, self.X, m.effective_consequents().detach())
+            if m._all_linear:  # every parameter is an unknown: no scatter (and no mask sync)
+                m.consequents.copy_(theta.view(self.cons_shape))
+            else:
+                m.consequents.copy_(scatter_solution(theta, m.consequent_mask))
+        out = m._output_of(mu, self.X, m.effective_consequents().detach(), self.x1)
         sse = (out - self.y).square().sum()
         if self.params and sse.requires_grad:
             self.grads = torch.autograd.grad(sse, self.params, allow_unused=True)
         rmse = math.sqrt(float(sse.detach()) / self.y.shape[0])
-        return rmse, lambda: _snapshot(m)
+        return rmse, lambda: _snapshot(m, self.all_params)
 
     def _check_degrees(self) -> Tensor:
         """MF degrees of the checking data under this epoch's premises (computed once)."""
@@ -497,10 +505,11 @@ class _HybridEpoch:
         m = self.model
         with torch.no_grad():
             if X_check is self.X_check:
-                mu = self._check_degrees()
-            else:
-                params = None if self.mf_params is None else self.mf_params.detach()
-                mu = m._degrees_of(X_check, params)
+                return m._output_of(
+                    self._check_degrees(), X_check, m.effective_consequents(), self.x1_check
+                )
+            params = None if self.mf_params is None else self.mf_params.detach()
+            mu = m._degrees_of(X_check, params)
             return m._output_of(mu, X_check, m.effective_consequents())
 
     def step(self, step_size: float) -> None:
@@ -515,6 +524,11 @@ class _HybridEpoch:
             return
         with torch.no_grad():
             torch._foreach_add_(params, grads, alpha=-step_size / norm)
+
+
+def _with_ones(X: Tensor) -> Tensor:
+    """[X, 1] (..., N, n_inputs + 1)."""
+    return torch.cat([X, torch.ones_like(X[..., :1])], dim=-1)
 
 
 class _OptimEpoch:
@@ -583,8 +597,9 @@ def _make_optimizer(
     return cls(params, lr=lr, **(kwargs or {}))
 
 
-def _snapshot(model: nn.Module) -> list[Tensor]:
-    return [p.detach().clone() for p in model.parameters()]
+def _snapshot(model: nn.Module, params: list[nn.Parameter] | None = None) -> list[Tensor]:
+    """Copies of the parameters (`params`: the list of model.parameters(), walked once)."""
+    return [p.detach().clone() for p in (model.parameters() if params is None else params)]
 
 
 def _restore(model: nn.Module, values: list[Tensor]) -> None:
