@@ -66,6 +66,13 @@ class GpsSteps(_Choice):
     auto = "auto"  # speed where every fix carries one, else position
 
 
+class RidgeTarget(_Choice):
+    """What the consequents' ridge shrinks toward (`anfis_torch.fit`'s ridge_target)."""
+
+    zero = "zero"  # toward 0 (classic ridge regression)
+    pooled = "pooled"  # toward one linear model shared by all rules
+
+
 class ConsequentOrder(_Choice):
     """Order of the Takagi-Sugeno consequents."""
 
@@ -199,7 +206,10 @@ class TrainerConfig:
         seed: seed of the training.
         threads: torch threads (one is fastest on small problems on this machine).
         ridge: relative ridge of the consequents' least squares (None: the library's default,
-            anfis_torch.lstsq.default_ridge); larger values tame rules that rarely fire.
+            anfis_torch.lstsq.default_ridge; larger values tame rules that rarely fire), or
+            "auto": chosen at every epoch from a grid by the checking RMSE (hybrid, needs
+            check_fraction > 0).
+        ridge_target: what the ridge shrinks the consequents toward.
     """
 
     method: str = "hybrid"
@@ -210,7 +220,8 @@ class TrainerConfig:
     check_fraction: float = 0.15
     seed: int = 0
     threads: int = 1
-    ridge: float | None = None
+    ridge: Any = None  # float | "auto" | None (OmegaConf takes no Literal in a union)
+    ridge_target: RidgeTarget = RidgeTarget.zero
 
 
 @dataclass
@@ -355,6 +366,18 @@ def _check(cfg: PipelineConfig | Table2Config) -> None:
     if not 0.0 <= cfg.signals.min_step_fraction < 1.0:
         raise ConfigError(
             f"signals.min_step_fraction: must lie in [0, 1), got {cfg.signals.min_step_fraction}"
+        )
+    ridge = cfg.trainer.ridge
+    if not (
+        ridge is None
+        or ridge == "auto"
+        or (isinstance(ridge, int | float) and not isinstance(ridge, bool) and ridge >= 0)
+    ):
+        raise ConfigError(f"trainer.ridge: must be a number >= 0, 'auto' or null, got {ridge!r}")
+    if ridge == "auto" and cfg.trainer.method == "hybrid" and cfg.trainer.check_fraction <= 0:
+        raise ConfigError(
+            "trainer.ridge: 'auto' chooses the ridge on checking data; "
+            "set trainer.check_fraction > 0"
         )
     if cfg.trainer.epochs < 1:
         raise ConfigError(f"trainer.epochs: must be >= 1, got {cfg.trainer.epochs}")

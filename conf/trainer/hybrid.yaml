@@ -9,5 +9,10 @@ error_goal: 0.0
 check_fraction: 0.15
 seed: 0
 threads: 1
-# relative ridge of the least squares (null: anfis_torch.lstsq.default_ridge)
-ridge: null
+# relative ridge of the consequents' least squares: auto = re-chosen at every epoch from a grid
+# (1e-10 ... 10) by the checking RMSE; a number fixes it; null = anfis_torch.lstsq.default_ridge
+# (MATLAB-like, no regularisation). On the default drive the unregularised 64-rule system
+# extrapolates badly on the test route (rules that rarely fire get wild consequents).
+ridge: auto
+# what the ridge shrinks toward: zero, or pooled (one linear model shared by all rules)
+ridge_target: zero

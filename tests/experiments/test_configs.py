@@ -210,6 +210,9 @@ def test_capture_dataset_requires_its_root(tmp_path: Path) -> None:
         ("signals.scale_window_s=0", "signals.scale_window_s"),
         ("anfis.signals=[omega_vo,v_tacho]", "anfis.input_names"),
         ("anfis.signals=[v_vo,v_vo,v_tacho]", "anfis.signals"),
+        ("trainer.ridge=often", "trainer.ridge"),
+        ("trainer.ridge=-1", "trainer.ridge"),
+        ("trainer.check_fraction=0", "trainer.ridge"),
         ("anfis=paper", None),
     ],
 )

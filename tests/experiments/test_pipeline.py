@@ -65,6 +65,10 @@ def test_metrics_json_holds_every_method_with_its_keys(tiny_run) -> None:
     assert metrics["split"]["train_steps"] + metrics["split"]["test_steps"] == N_STEPS
     assert metrics["split"]["train_steps"] == round(0.7 * N_STEPS)
     assert metrics["training"]["n_rules"] == 8
+    # trainer.ridge=auto: the kept epoch's ridge, chosen on the checking data from the grid
+    from anfis_torch.lstsq import DEFAULT_RIDGE_GRID
+
+    assert min(DEFAULT_RIDGE_GRID) <= metrics["training"]["ridge"] <= max(DEFAULT_RIDGE_GRID)
     assert set(metrics["test_exact"]) == set(METHODS)  # a generated drive has exact poses
     assert 0 < metrics["reference_floor"]["mae_m"] < 1.0
 
