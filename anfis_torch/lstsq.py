@@ -103,6 +103,8 @@ def consequent_design_matrix(
     rule_output: Tensor | None = None,
     n_output_mfs: int | None = None,
     mask: Tensor | None = None,
+    *,
+    x1: Tensor | None = None,
 ) -> Tensor:
     """The least-squares design matrix of the consequents.
 
@@ -113,6 +115,7 @@ def consequent_design_matrix(
         n_output_mfs: number of output MFs M (needed when `rule_output` is given).
         mask: (M, n_inputs + 1) bool, which consequent parameters are unknowns (False for the
             linear terms of constant output MFs); None means all.
+        x1: (..., N, n_inputs + 1) the precomputed [X, 1], or None.
 
     Returns:
         (..., N, P) design matrix, P = mask.sum(), columns ordered output MF by output MF as
@@ -129,7 +132,8 @@ def consequent_design_matrix(
             )
             onehot[torch.arange(rule_output.shape[0], device=rule_output.device), rule_output] = 1
             normalized = normalized @ onehot
-    x1 = torch.cat([X, torch.ones_like(X[..., :1])], dim=-1)
+    if x1 is None:
+        x1 = torch.cat([X, torch.ones_like(X[..., :1])], dim=-1)
     A = (normalized.unsqueeze(-1) * x1.unsqueeze(-2)).flatten(-2)
     if mask is not None and not bool(mask.all()):
         A = A[..., mask.flatten()]

@@ -40,6 +40,7 @@ Example:
 from __future__ import annotations
 
 import enum
+import functools
 import math
 import operator
 from collections.abc import Callable, Sequence
@@ -197,7 +198,8 @@ def gbellmf(x: Tensor, params: Tensor) -> Tensor:
     # log t on t > 0 only (t = 0 is replaced by 1), so no gradient is inf or NaN; the centre
     # value 1 / (1 + 0**b) is taken from b alone (parameter-sized tensors, no full-size fills).
     inner = torch.sigmoid(torch.log(torch.where(pos, t, 1.0)) * (-b))
-    at_centre = (b > 0).to(t.dtype) + 0.5 * (b == 0).to(t.dtype)
+    # 1 for b > 0, 1/2 for b = 0, 0 for b < 0 (piecewise constant in b: no gradient)
+    at_centre = torch.heaviside(b.detach(), b.new_full((), 0.5))
     return torch.where(pos, inner, at_centre)
 
 
@@ -675,9 +677,7 @@ class MFType:
         if all(r in (ParamRole.REAL, ParamRole.WIDTH, ParamRole.POSITIVE) for r in roles):
             # no ordered break points: map all columns at once (three ops instead of ~3P; the
             # same values: softplus floored at sqrt(tiny) where positive, the identity elsewhere)
-            is_pos = torch.tensor(
-                [r is not ParamRole.REAL for r in roles], dtype=torch.bool, device=free.device
-            )
+            is_pos = _positive_columns(roles, free.device)
             pos = torch.clamp(_softplus(free), min=torch.finfo(free.dtype).tiny ** 0.5)
             return torch.where(is_pos, pos, free)
         cols: list[Tensor] = []
@@ -701,6 +701,12 @@ class MFType:
         """A point where the degree is exactly 1, or None if the MF only approaches 1."""
         canon = self.canonical(torch.as_tensor([float(v) for v in params], dtype=torch.float64))
         return self.peak_fn(canon.tolist())
+
+
+@functools.lru_cache(maxsize=64)
+def _positive_columns(roles: tuple[ParamRole, ...], device: torch.device) -> Tensor:
+    """(P,) bool, the columns `MFType.from_free` maps through softplus (made once per device)."""
+    return torch.tensor([r is not ParamRole.REAL for r in roles], dtype=torch.bool, device=device)
 
 
 _R, _W, _P, _O, _S = (

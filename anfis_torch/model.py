@@ -953,15 +953,18 @@ class ANFIS(nn.Module):
             )
         return self._layers(X)
 
-    def _predict(self, X: Tensor, consequents: Tensor | None = None) -> Tensor:
+    def _predict(
+        self, X: Tensor, consequents: Tensor | None = None, x1: Tensor | None = None
+    ) -> Tensor:
         """Outputs (..., N) for validated X; the factorised `grid_output` when it applies.
 
         Args:
             X: (..., N, n_inputs) inputs.
             consequents: consequent parameters to use (e.g. detached); None: the model's.
+            x1: (..., N, n_inputs + 1) the precomputed [X, 1], or None.
         """
         cons = self.effective_consequents() if consequents is None else consequents
-        return self._output_of(self.degrees(X), X, cons)
+        return self._output_of(self.degrees(X), X, cons, x1)
 
     def _output_of(
         self, degrees: Tensor, X: Tensor, consequents: Tensor, x1: Tensor | None = None
@@ -1044,12 +1047,13 @@ class ANFIS(nn.Module):
         mid = torch.tensor(mids, dtype=y.dtype, device=y.device).unsqueeze(-1)
         return torch.where(firing.sum(dim=-1) > 0, y, mid)
 
-    def design_matrix(self, X: Tensor, normalized: Tensor) -> Tensor:
+    def design_matrix(self, X: Tensor, normalized: Tensor, x1: Tensor | None = None) -> Tensor:
         """The least-squares design matrix of the consequents (see `anfis_torch.lstsq`).
 
         Args:
             X: (..., N, n_inputs) inputs.
             normalized: (..., N, R) normalised firing strengths of X (e.g. `layers(X)`).
+            x1: (..., N, n_inputs + 1) the precomputed [X, 1], or None.
 
         Returns:
             (..., N, n_consequent_params) matrix A with model(X) = A theta.
@@ -1060,6 +1064,7 @@ class ANFIS(nn.Module):
             None if self._is_identity_output else self.rule_output_index,
             self.consequents.shape[-2],
             None if self._all_linear else self.consequent_mask,
+            x1=x1,
         )
 
     def effective_consequents(self) -> Tensor:

@@ -327,6 +327,7 @@ def fit(
         _log.info("resumed from %s at epoch %d", ckpt, state.next_epoch)
 
     writer = _summary_writer(log_dir)
+    x1_check = _with_ones(X_check) if X_check is not None and not is_hybrid else None
     epoch_fn = (
         _HybridEpoch(model, X, y, ridge_opts, X_check, y_check)
         if is_hybrid
@@ -344,7 +345,7 @@ def fit(
                     if is_hybrid:
                         out_check = epoch_fn.check_output(X_check)
                     else:
-                        out_check = model._predict(X_check)
+                        out_check = model._predict(X_check, x1=x1_check)
                     check_rmse = float((out_check - y_check).square().mean().sqrt())
             h = state.history
             h.train_rmse.append(train_rmse)
@@ -472,10 +473,10 @@ class _HybridEpoch:
         mu = m._degrees_of(self.X, self.mf_params)  # the one graph the premise gradient needs
         self.check_degrees = None
         with torch.no_grad():
-            gram, rhs = _consequent_normal_equations(m, mu.detach(), self.X, self.y)
+            gram, rhs = _consequent_normal_equations(m, mu.detach(), self.X, self.y, x1=self.x1)
             if self.ridge.grid is not None:
                 mu_c = self._check_degrees()
-                A_c = m.design_matrix(self.X_check, m._normalized_firing(mu_c))
+                A_c = m.design_matrix(self.X_check, m._normalized_firing(mu_c), self.x1_check)
                 choice = choose_ridge(gram, rhs, A_c, self.y_check, self.ridge.grid, pool=self.pool)
                 theta = choice.theta
                 self.ridge_used = float(choice.ridge)
@@ -552,11 +553,12 @@ class _OptimEpoch:
         self.batch_size = batch_size if batch_size and batch_size < X.shape[0] else None
         self.gen = gen
         self.pending: Tensor | None = None
+        self.x1 = _with_ones(X) if self.batch_size is None else None
 
     def evaluate(self) -> tuple[float, Any]:
         if self.batch_size is None:
             self.optimizer.zero_grad(set_to_none=True)
-            loss = (self.model._predict(self.X) - self.y).square().mean()
+            loss = (self.model._predict(self.X, x1=self.x1) - self.y).square().mean()
             loss.backward()
             self.pending = loss
             return math.sqrt(float(loss.detach())), lambda: _snapshot(self.model)
@@ -1016,9 +1018,17 @@ _GRID_GRAM_MIN_WORK = 2e7
 
 
 def _consequent_normal_equations(
-    model: ANFIS, degrees: Tensor, X: Tensor, y: Tensor, weight: Tensor | None = None
+    model: ANFIS,
+    degrees: Tensor,
+    X: Tensor,
+    y: Tensor,
+    weight: Tensor | None = None,
+    x1: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
-    """(A^T W A, A^T W y) of the consequents' least squares from detached MF degrees."""
+    """(A^T W A, A^T W y) of the consequents' least squares from detached MF degrees.
+
+    `x1` is the precomputed [X, 1], or None.
+    """
     n, p = X.shape[-2], model.n_consequent_params
     if model._has_grid_gram and n * p * p >= _GRID_GRAM_MIN_WORK:
         return grid_normal_equations(
@@ -1030,7 +1040,7 @@ def _consequent_normal_equations(
         )
     wbar = model._normalized_firing(degrees)
     if weight is None:
-        return normal_equations(model.design_matrix(X, wbar), y)
+        return normal_equations(model.design_matrix(X, wbar, x1), y)
     # Sample weights enter as sqrt(w) on the rows; folding them into wbar before the outer
     # product avoids a pass over the (..., N, P) design matrix.
     root = weight.sqrt()
