@@ -188,7 +188,6 @@ def run_job(cfg: Table2Config, output_dir: str | Path | None = None) -> dict[str
         The contents of result.json.
     """
     from anfis_torch.plot import plot_mfs
-    from vo.metrics import per_step_mae
     from vo.signals import training_table
 
     folder = Path(output_dir if output_dir is not None else cfg.paths.output_dir)
@@ -216,20 +215,29 @@ def run_job(cfg: Table2Config, output_dir: str | Path | None = None) -> dict[str
     for f, ((train_idx, test_idx), (model, history)) in enumerate(zip(folds, trained, strict=True)):
         with torch.no_grad():
             v_hat = model(X[test_idx]).numpy()
-        err = per_step_mae(v_hat, table.target[test_idx.numpy()])
+        diverged = not np.all(np.isfinite(v_hat))
+        if diverged:  # recorded as NaN (the cell shows it), not a crash of the whole job
+            log.warning(
+                "%s fold %d: %d non-finite outputs on the held-out rows; its MAE is NaN",
+                folder.name,
+                f,
+                int((~np.isfinite(v_hat)).sum()),
+            )
+        held_out = test_idx.numpy()
+        mae_m, mae_pct = _fold_mae(v_hat, table.target[held_out])
         row = {
             "fold": f,
             "n_train": len(train_idx),
             "n_test": len(test_idx),
-            "mae_m": err.mae_m,
-            "mae_pct": err.mae_pct,
+            "mae_m": mae_m,
+            "mae_pct": mae_pct,
+            "diverged": diverged,
             "best_epoch": history.best_epoch,
             "train_rmse": history.best_train_rmse,
             "check_rmse": history.best_check_rmse,
         }
         if y_exact is not None:
-            err_exact = per_step_mae(v_hat, y_exact[test_idx.numpy()])
-            row["mae_exact_m"], row["mae_exact_pct"] = err_exact.mae_m, err_exact.mae_pct
+            row["mae_exact_m"], row["mae_exact_pct"] = _fold_mae(v_hat, y_exact[held_out])
         per_fold.append(row)
         if f == 0 and cfg.outputs.plots:
             out.save_figure(
@@ -329,9 +337,21 @@ class Cell:
     is_best: bool
 
 
+def _fold_mae(v_hat: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    """Eq. 9 MAE (m, %) of a fold's held-out predictions; NaN for a diverged (non-finite) fold."""
+    from vo.metrics import per_step_mae
+
+    if not np.all(np.isfinite(v_hat)):
+        return math.nan, math.nan
+    err = per_step_mae(v_hat, reference)
+    return err.mae_m, err.mae_pct
+
+
 def _paired_p(a: np.ndarray, b: np.ndarray, test: SignificanceTest) -> float:
     from scipy import stats
 
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        return math.nan  # a diverged fold: no paired test
     if a.shape != b.shape or a.size < 2 or np.allclose(a, b):
         return math.nan if a.shape != b.shape or a.size < 2 else 1.0
     if test is SignificanceTest.wilcoxon:
@@ -366,7 +386,9 @@ def gather(
     results = [json.loads(p.read_text()) for p in sorted(sweep_dir.glob(f"*/{RESULT_FILE}"))]
     if not results:
         raise FileNotFoundError(f"{sweep_dir}: no */{RESULT_FILE} to gather")
-    best = min(results, key=lambda r: r["mae_mean_m"])
+    best = min(  # a configuration with a diverged fold (NaN mean) is never the best
+        results, key=lambda r: r["mae_mean_m"] if math.isfinite(r["mae_mean_m"]) else math.inf
+    )
     best_folds = np.array([f["mae_m"] for f in best["folds"]])
     cells = []
     for r in results:

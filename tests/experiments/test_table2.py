@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import subprocess
 import sys
@@ -197,3 +198,20 @@ def test_gather_writes_the_full_8x2_layout_and_flags_a_worse_type(
 def test_gather_without_results_names_the_folder(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match=str(tmp_path)):
         table2.gather(tmp_path)
+
+
+def test_a_diverged_fold_is_nan_and_its_configuration_never_the_best(tmp_path: Path) -> None:
+    assert all(math.isnan(x) for x in table2._fold_mae(np.array([1.0, np.inf]), np.ones(2)))
+    _fake_results(tmp_path, worse="pimf")
+    path = tmp_path / "gaussmf_4" / "result.json"
+    result = json.loads(path.read_text())
+    result["folds"][3]["mae_m"] = math.nan  # the fold's model blew up on its held-out rows
+    result["mae_mean_m"] = float(np.mean([f["mae_m"] for f in result["folds"]]))
+    path.write_text(json.dumps(result))
+    cells = table2.gather(tmp_path)
+    diverged = next(c for c in cells if (c.mf_type, c.n_mfs) == ("gaussmf", 4))
+    assert not diverged.is_best and math.isnan(diverged.mae_mean_m)
+    assert math.isnan(diverged.p_value)
+    with (tmp_path / "table2.csv").open() as fh:
+        row = next(r for r in csv.DictReader(fh) if r["mf_type"] == "gaussmf")
+    assert math.isnan(float(row["mae_4mf_m"])) and math.isfinite(float(row["mae_3mf_m"]))
