@@ -555,6 +555,11 @@ class ANFIS(nn.Module):
             and not self._any_or
             and self._is_identity_output
         )
+        # Whether the model evaluates through `grid_output` (and builds wbar per input): where it
+        # applies and the rule base is big enough for the smaller graph to outweigh its extra
+        # small operations (Mackey-Glass, 16 rules: ~5 % faster without it; 27 rules and more:
+        # with it).
+        self._uses_grid_output = self._is_factorised and n_rules > 16
         # the one MF type of every input (equal counts), looked up once: `_stacked_mf_params`
         uniform = self._uniform_type()
         self._uniform_mf = MF_TYPES[uniform] if uniform is not None else None
@@ -973,7 +978,7 @@ class ANFIS(nn.Module):
 
         `x1` is the precomputed [X, 1] (trainers form it once per run), or None.
         """
-        if not self._is_factorised:
+        if not self._uses_grid_output:
             w, wbar = self._firing(degrees)
             return self._output(w, wbar, self._rule_outputs(X, consequents, x1))
         y, total = grid_output(degrees, X, consequents, x1=x1)
@@ -1001,7 +1006,7 @@ class ANFIS(nn.Module):
         input and wbar is built by one outer product, with no (N, R) sum or division. An input
         with s_i = 0 gives wbar = 0, as `normalize_firing` does where nothing fires.
         """
-        if not self._is_factorised:
+        if not self._uses_grid_output:
             return self._firing(degrees)[1]
         return firing_strengths(self._normalized_degrees(degrees), self.gather_index, grid=True)
 

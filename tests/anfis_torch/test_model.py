@@ -308,6 +308,7 @@ def test_factorised_output_falls_back_to_mid_range_where_no_rule_fires():
     X = torch.tensor([[0.0, 0.5, 0.5], [0.5, 1.0, 0.5]], dtype=torch.float64)
     model = ANFIS([[("trimf", (0.0, 0.5, 1.0))]] * 3, output_range=(2.0, 4.0))
     assert model._is_factorised
+    model._uses_grid_output = True  # one rule: forced onto the factorised path it tests
     torch.testing.assert_close(model._predict(X), model(X), rtol=0, atol=0)
     assert model._predict(X).tolist() == [3.0, 3.0]
 
@@ -323,6 +324,7 @@ def test_batched_factorised_output_matches_each_member():
                 torch.randn(m.consequents.shape, generator=gen, dtype=m.consequents.dtype)
             )
     stacked = ANFIS.stack(models)
+    stacked._uses_grid_output = True  # 8 rules: forced onto the factorised path it tests
     got = stacked._predict(torch.stack(Xs))
     for b, (m, X) in enumerate(zip(models, Xs, strict=True)):
         torch.testing.assert_close(got[b], m(X), rtol=1e-12, atol=1e-12)
@@ -348,3 +350,22 @@ def test_per_input_normalised_firing_matches_normalize_firing(dtype):
     ref = model._firing(mu)[1]
     torch.testing.assert_close(got, ref, **tolerances(dtype))
     assert bool((got[0] == 0).all())
+
+
+def test_small_grids_skip_the_factorised_output_with_the_same_values_and_gradients():
+    gen = torch.Generator().manual_seed(6)
+    X = torch.rand(50, 4, generator=gen, dtype=torch.float64)
+    model = ANFIS.from_data(X, n_mfs=2, mf_type="gbellmf")  # 16 rules
+    assert model._is_factorised and not model._uses_grid_output
+    assert ANFIS.from_data(X[:, :3], n_mfs=3)._uses_grid_output  # 27 rules
+    with torch.no_grad():
+        model.consequents.copy_(torch.randn(model.consequents.shape, generator=gen, dtype=X.dtype))
+    params = model.premise_parameters()
+    plain = model._predict(X)
+    g_plain = torch.autograd.grad(plain.square().sum(), params)
+    model._uses_grid_output = True
+    factorised = model._predict(X)
+    g_fact = torch.autograd.grad(factorised.square().sum(), params)
+    torch.testing.assert_close(factorised, plain, rtol=1e-12, atol=1e-12)
+    for a, b in zip(g_fact, g_plain, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
