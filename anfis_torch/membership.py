@@ -82,7 +82,9 @@ ParamsLike = Sequence[float] | Tensor
 
 def _split(params: Tensor, n: int) -> tuple[Tensor, ...]:
     """The ``n`` parameters of ``params (..., n)`` as ``n`` tensors of shape ``(...)``."""
-    return tuple(params[..., i] for i in range(n))
+    # one unbind (a single stack in the backward) rather than n selects, each of whose
+    # backwards fills a zero tensor of the parameters' shape
+    return params.unbind(-1)[:n]
 
 
 def _safe(den: Tensor, ok: Tensor) -> Tensor:
