@@ -472,8 +472,18 @@ class _HybridEpoch:
         self.mf_params = m._stacked_mf_params()
         mu = m._degrees_of(self.X, self.mf_params)  # the one graph the premise gradient needs
         self.check_degrees = None
+        # without `grid_output`, the output needs (w, wbar) of the graph: formed once, and the
+        # least squares takes the detached wbar from it
+        firing = None if m._uses_grid_output else m._firing(mu)
         with torch.no_grad():
-            gram, rhs = _consequent_normal_equations(m, mu.detach(), self.X, self.y, x1=self.x1)
+            gram, rhs = _consequent_normal_equations(
+                m,
+                mu.detach(),
+                self.X,
+                self.y,
+                x1=self.x1,
+                wbar=None if firing is None else firing[1].detach(),
+            )
             if self.ridge.grid is not None:
                 mu_c = self._check_degrees()
                 A_c = m.design_matrix(self.X_check, m._normalized_firing(mu_c), self.x1_check)
@@ -486,7 +496,11 @@ class _HybridEpoch:
                 m.consequents.copy_(theta.view(self.cons_shape))
             else:
                 m.consequents.copy_(scatter_solution(theta, m.consequent_mask))
-        out = m._output_of(mu, self.X, m.effective_consequents().detach(), self.x1)
+        cons = m.effective_consequents().detach()
+        if firing is None:
+            out = m._output_of(mu, self.X, cons, self.x1)
+        else:
+            out = m._output(*firing, m._rule_outputs(self.X, cons, self.x1))
         sse = (out - self.y).square().sum()
         if self.params and sse.requires_grad:
             self.grads = torch.autograd.grad(sse, self.params, allow_unused=True)
@@ -1024,10 +1038,12 @@ def _consequent_normal_equations(
     y: Tensor,
     weight: Tensor | None = None,
     x1: Tensor | None = None,
+    wbar: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """(A^T W A, A^T W y) of the consequents' least squares from detached MF degrees.
 
-    `x1` is the precomputed [X, 1], or None.
+    `x1` is the precomputed [X, 1] and `wbar` the normalised firing strengths of `degrees` when
+    the caller has them, or None.
     """
     n, p = X.shape[-2], model.n_consequent_params
     if model._has_grid_gram and n * p * p >= _GRID_GRAM_MIN_WORK:
@@ -1038,7 +1054,8 @@ def _consequent_normal_equations(
             is_linear=model._all_linear,
             sample_weight=weight,
         )
-    wbar = model._normalized_firing(degrees)
+    if wbar is None:
+        wbar = model._normalized_firing(degrees)
     if weight is None:
         return normal_equations(model.design_matrix(X, wbar, x1), y)
     # Sample weights enter as sqrt(w) on the rows; folding them into wbar before the outer
