@@ -60,7 +60,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-FUSED_METHODS = ("anfis", "tacho_vo_rotation", "scale_window")
+FUSED_METHODS = ("anfis", "tacho_vo_rotation", "scale_window", "tacho_scaled_vo")
 """Methods that produce a metric translation per step (v_fused); routes via Eqs. 6-8."""
 METHODS = ("vo_sim3", *FUSED_METHODS)
 """Every method of the comparison table, raw monocular VO first."""
@@ -423,6 +423,7 @@ def fused_translations(drive: Drive, model: ANFIS, cfg: PipelineConfig) -> dict[
         "anfis": fuse(drive.signals, "anfis", model=model, inputs=anfis_signals(cfg)),
         "tacho_vo_rotation": fuse(drive.signals, "tacho_vo_rotation"),
         "scale_window": fuse(drive.signals, "scale_window", **dict(cfg.fusion.scale_window)),
+        "tacho_scaled_vo": fuse(drive.signals, "tacho_scaled_vo"),
     }
 
 
@@ -541,14 +542,17 @@ def _write_plots(
     for name in ("train", "test"):
         seg = results[name]
         routes = {"ground truth": seg.ref_xz}
-        routes.update({m: seg.routes_xz[m] for m in ("anfis", "tacho_vo_rotation", "scale_window")})
+        routes.update({m: seg.routes_xz[m] for m in FUSED_METHODS})
         paths.append(
             out.save_figure(
                 plot_routes(routes, title=f"{name} route: fusion vs ground truth vs baselines"),
                 folder / f"routes_{name}.png",
             )
         )
-        errors = {m: np.abs(seg.v_m[m] - seg.ref_v) for m in ("anfis", "tacho_vo_rotation")}
+        errors = {
+            m: np.abs(seg.v_m[m] - seg.ref_v)
+            for m in ("anfis", "tacho_vo_rotation", "scale_window")
+        }
         paths.append(
             out.save_figure(
                 plot_step_errors(seg.times_s[1:], errors, title=f"{name} route: per-step error"),

@@ -9,6 +9,10 @@ Methods (:class:`FusionMethod`):
   ``interval`` steps (Delta delta) of each window of ``moving_factor * interval`` steps (Delta k)
   scales the camera motion of that window. With the tachometer as the wheel source only the
   distance is known, so the norm-based scale ``sum v_tacho / sum v_vo`` is used.
+- ``"tacho_scaled_vo"`` -- baseline C, beyond both papers: ``v_fused = v_vo_scaled``, the VO
+  translation through the running tachometer / VO distance ratio of a centred window
+  (:func:`vo.signals.tacho_scaled_vo`; ``compute_signals(scale_window_steps=...)``). It is the
+  ANFIS's second input in the main job, so the fusion can be judged against its own input.
 - ``"anfis"`` -- a trained :class:`anfis_torch.ANFIS` evaluated on the (omega_vo, v_vo, v_tacho)
   rows (Eq. 5).
 
@@ -60,6 +64,7 @@ class FusionMethod(str, enum.Enum):
 
     TACHO_VO_ROTATION = "tacho_vo_rotation"
     SCALE_WINDOW = "scale_window"
+    TACHO_SCALED_VO = "tacho_scaled_vo"
     ANFIS = "anfis"
 
 
@@ -334,6 +339,13 @@ def fuse(
         )
         window_of_step = np.searchsorted(ws.starts, np.arange(len(signals)), side="right") - 1
         v = signals.v_vo * ws.scales[window_of_step, 0]
+    elif m is FusionMethod.TACHO_SCALED_VO:
+        if signals.v_vo_scaled is None:
+            raise FusionError(
+                "method 'tacho_scaled_vo' needs signals.v_vo_scaled "
+                "(compute_signals(..., scale_window_steps=...))"
+            )
+        v = np.asarray(signals.v_vo_scaled, dtype=np.float64).copy()
     else:
         v = _anfis(signals, model, tuple(inputs))
     if invalid_steps == "tacho":

@@ -39,7 +39,12 @@ def _vo_of(gt_xz, scale, angle=0.7, noise=0.0, seed=1):
 
 
 def test_methods_are_a_closed_enum():
-    assert {m.value for m in FusionMethod} == {"tacho_vo_rotation", "scale_window", "anfis"}
+    assert {m.value for m in FusionMethod} == {
+        "tacho_vo_rotation",
+        "scale_window",
+        "tacho_scaled_vo",
+        "anfis",
+    }
     sig = compute_signals(np.zeros((3, 2)), np.arange(3.0), v_tacho_m=np.ones(2))
     with pytest.raises(FusionError, match="method must be one of"):
         fuse(sig, "kalman")
@@ -196,3 +201,14 @@ def test_a_non_finite_fused_step_is_an_error_naming_the_step():
     # an invalid VO step takes the tachometer, so a NaN there is replaced, not an error
     sig.is_valid[7] = False
     np.testing.assert_allclose(fuse(sig, "anfis", model=NanAtStep7()), sig.v_tacho)
+
+
+def test_baseline_c_is_the_tacho_scaled_vo_translation():
+    gt, t = _drive(300)
+    v_gt = np.linalg.norm(np.diff(gt, axis=0), axis=1)
+    sig = compute_signals(_vo_of(gt, scale=7.0), t, v_tacho_m=v_gt, scale_window_steps=31)
+    np.testing.assert_allclose(fuse(sig, "tacho_scaled_vo"), sig.v_vo_scaled)
+    np.testing.assert_allclose(fuse(sig, "tacho_scaled_vo"), v_gt, rtol=1e-9)
+    plain = compute_signals(_vo_of(gt, scale=7.0), t, v_tacho_m=v_gt)
+    with pytest.raises(FusionError, match="needs signals.v_vo_scaled"):
+        fuse(plain, "tacho_scaled_vo")
