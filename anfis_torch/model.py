@@ -142,9 +142,10 @@ def firing_strengths(
     k = degrees.shape[-1]
     n_in = degrees.shape[-2]
     if grid and and_method == "prod" and is_or is None:
-        w = degrees[..., 0, :]
-        for i in range(1, n_in):
-            w = (w.unsqueeze(-1) * degrees[..., i, :].unsqueeze(-2)).flatten(-2)
+        per_input = degrees.unbind(-2)  # one backward node, not one select per input
+        w = per_input[0]
+        for mu_i in per_input[1:]:
+            w = (w.unsqueeze(-1) * mu_i.unsqueeze(-2)).flatten(-2)
         return _weighted(w, rule_weights)
     if extended is None:
         extended = bool(gather_index.max() >= k) if gather_index.numel() else False
@@ -309,8 +310,9 @@ def grid_output(
     if x1 is None:
         x1 = torch.cat([X, torch.ones_like(X[..., :1])], dim=-1)
     acc = x1 @ consequents.transpose(-1, -2)
+    per_input = degrees.unbind(-2)
     for i in range(n_in - 1, -1, -1):
-        acc = _contract_last(acc.unflatten(-1, (-1, k)), degrees[..., i, :])
+        acc = _contract_last(acc.unflatten(-1, (-1, k)), per_input[i])
     num = acc.squeeze(-1)
     total = degrees.sum(dim=-1).prod(dim=-1)
     fired = total > 0
