@@ -466,6 +466,7 @@ class _HybridEpoch:
         self.x1_check = _with_ones(X_check) if X_check is not None else None
         self.cons_shape = tuple(model.consequents.shape)
         self.all_params = list(model.parameters())
+        self.best: list[Tensor] | None = None
 
     def evaluate(self) -> tuple[float, Any]:
         m = self.model
@@ -505,7 +506,16 @@ class _HybridEpoch:
         if self.params and sse.requires_grad:
             self.grads = torch.autograd.grad(sse, self.params, allow_unused=True)
         rmse = math.sqrt(float(sse.detach()) / self.y.shape[0])
-        return rmse, lambda: _snapshot(m, self.all_params)
+        return rmse, self._snapshot
+
+    def _snapshot(self) -> list[Tensor]:
+        """The parameters, copied into buffers kept for the run (one op, no new tensors)."""
+        if self.best is None:
+            self.best = _snapshot(self.model, self.all_params)
+        else:
+            with torch.no_grad():
+                torch._foreach_copy_(self.best, self.all_params)
+        return self.best
 
     def _check_degrees(self) -> Tensor:
         """MF degrees of the checking data under this epoch's premises (computed once)."""
