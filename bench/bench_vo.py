@@ -10,7 +10,8 @@ prints one table. Per sequence and backend (each run through `vo.reconstruct(cac
   (`vo.metrics.scale_consistency`);
 - fps wall and fps CPU: frames per second in wall time and in CPU time of this process (the
   machine is shared, so wall time counts other people's load; CPU time does not, but includes
-  every thread of this process), and s/frame (wall).
+  every thread of this process), and s/frame (wall);
+- the load average before and after the runs, so timings from a shared machine can be judged.
 
 Sequences: the three real KITTI excerpts of the shared data and a synthetic drive written by
 `vo.synth` (300 frames, seed 7) into a temporary folder.
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -86,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     rows = []
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.sequences:
             if name == SYNTH:
@@ -103,6 +106,14 @@ def main(argv: list[str] | None = None) -> int:
             for backend in args.backends:
                 rows.append(_row(name, seq, backend))
     _print_table(rows)
+    load_after = os.getloadavg()
+    print(
+        "\nload average (1, 5, 15 min) before: "
+        + ", ".join(f"{x:.2f}" for x in load_before)
+        + "; after: "
+        + ", ".join(f"{x:.2f}" for x in load_after)
+        + f" ({os.cpu_count()} CPUs; wall fps counts other processes, CPU fps does not)"
+    )
     finite = [float(r[3]) for r in rows if r[3] not in ("", "n/a")]
     if finite:
         print(f"\nmedian ATE over runs: {np.median(finite):.2f} %")

@@ -7,7 +7,7 @@ Pipeline per frame (the backend ``"opencv"`` of `vo.reconstruct.BACKENDS`):
 2. KLT (`cv2.calcOpticalFlowPyrLK`) tracks every feature from the last good frame, with a
    forward-backward check.
 3. Initialising: once the median flow from the reference frame is large enough, an essential matrix
-   (RANSAC) and `cv2.recoverPose` give the relative pose; points with enough parallax, in front of
+   (USAC) and `cv2.recoverPose` give the relative pose; points with enough parallax, in front of
    both cameras and with a small reprojection error seed the map. Frames between the reference and
    the initial frame are then located by PnP.
 4. Tracking: PnP RANSAC on the tracked 2D-3D correspondences, then Levenberg-Marquardt on the
@@ -257,6 +257,28 @@ def _triangulate(
     return X, ok
 
 
+def _relative_pose(
+    K: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, threshold_px: float, min_inliers: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Relative pose of view 2 from matched undistorted pixels (M, 2) of views 1 and 2.
+
+    Essential matrix by USAC (`cv2.USAC_DEFAULT`: PROSAC-style sampling, SPRT verification, local
+    optimisation, deterministic seed), then `cv2.recoverPose` (cheirality). On KITTI pairs of
+    ~2000 tracks it took 10-30 ms where `cv2.RANSAC` took 0.3-0.6 s, and it found the forward
+    motion of a highway pair where RANSAC returned a wrong one.
+
+    Returns:
+        (R (3, 3), t (3,) unit norm, inlier mask (M,)) with x_2 = R x_1 + s t, or None when fewer
+        than `min_inliers` matches support the essential matrix.
+    """
+    E, mask = cv2.findEssentialMat(uv1, uv2, K, cv2.USAC_DEFAULT, 0.999, threshold_px)
+    if E is None or E.shape != (3, 3) or mask is None or int(mask.sum()) < min_inliers:
+        return None
+    _, R, t, mask = cv2.recoverPose(E, uv1, uv2, K, mask=mask.copy())
+    t = t.ravel() / max(np.linalg.norm(t), 1e-12)
+    return R, t, mask.ravel() > 0
+
+
 def _invert(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """World-to-camera (R, t) -> (4, 4) camera-to-world."""
     T = np.eye(4)
@@ -481,8 +503,8 @@ class _FrontEnd:
         keypoints = self.fast.detect(img)
         if not keypoints:
             return np.zeros((0, 2), np.float32)
-        xy = np.array([kp.pt for kp in keypoints], np.float32)
-        response = np.array([kp.response for kp in keypoints])
+        xy = cv2.KeyPoint_convert(keypoints).reshape(-1, 2)
+        response = np.fromiter((kp.response for kp in keypoints), np.float64, len(keypoints))
         cell = self.o.grid_cell_px
         h, w = img.shape
         border = self.o.klt_window_px // 2 + 1
@@ -605,14 +627,10 @@ class _FrontEnd:
             return False
         if np.median(np.linalg.norm(uv - uv_ref, axis=1)) < o.init_min_flow_px:
             return False
-        E, mask = cv2.findEssentialMat(
-            uv_ref, uv, self.K, cv2.RANSAC, 0.999, o.essential_threshold_px
-        )
-        if E is None or E.shape != (3, 3) or mask is None or int(mask.sum()) < o.init_min_points:
+        relative = _relative_pose(self.K, uv_ref, uv, o.essential_threshold_px, o.init_min_points)
+        if relative is None:
             return False
-        _, R, t, mask = cv2.recoverPose(E, uv_ref, uv, self.K, mask=mask.copy())
-        inlier = mask.ravel() > 0
-        t = t.ravel() / max(np.linalg.norm(t), 1e-12)
+        R, t, inlier = relative
         X, ok = _triangulate(
             self.K,
             (np.eye(3), np.zeros(3)),

@@ -76,6 +76,26 @@ def test_triangulate_keeps_good_points_and_rejects_behind_and_low_parallax():
     np.testing.assert_allclose(Xt[0], X[0], atol=1e-6)
 
 
+def test_relative_pose_recovers_forward_motion_despite_outliers():
+    rng = np.random.default_rng(3)
+    n = 1500
+    X = np.c_[rng.uniform(-15, 15, n), rng.uniform(-2, 3, n), rng.uniform(5, 60, n)]
+    R = fe._rodrigues(np.array([[0.0, 0.03, 0.0]]))[0]  # 1.7 deg of yaw
+    t = -R @ np.array([0.05, 0.0, 1.0])  # camera 2 one metre ahead: x_2 = R x_1 + t
+    uv1 = fe._project(K, np.eye(3), np.zeros(3), X)[0] + rng.normal(0, 0.3, (n, 2))
+    uv2 = fe._project(K, R, t, X)[0] + rng.normal(0, 0.3, (n, 2))
+    outlier = rng.random(n) < 0.3
+    uv2[outlier] += rng.uniform(-40, 40, (int(outlier.sum()), 2))
+    R_est, t_est, inlier = fe._relative_pose(K, uv1, uv2, 1.0, 100)
+    angle = np.degrees(np.arccos(np.clip(t_est @ t / np.linalg.norm(t), -1.0, 1.0)))
+    assert angle < 1.0
+    assert np.degrees(np.linalg.norm(fe._to_rvec(R_est @ R.T))) < 0.1
+    assert inlier[outlier].mean() < 0.05
+    # measured 0.79: recoverPose also drops points beyond 50 baselines (its distance threshold)
+    assert inlier[~outlier].mean() > 0.7
+    assert fe._relative_pose(K, uv1[:50], uv2[:50], 1.0, 100) is None  # too few to accept
+
+
 def test_bridge_interpolates_invalid_frames_and_holds_the_ends():
     times = np.arange(6.0)
     T = np.tile(np.eye(4), (6, 1, 1))
