@@ -40,8 +40,12 @@ At the end the model holds the kept parameters; `History` records per-epoch erro
 Cost of a hybrid epoch: the MF degrees are the only autograd graph (the least squares runs
 under `no_grad` on detached degrees, and the premise gradient is one backward pass through the
 factorised output of `anfis_torch.model.grid_output` where the rule base allows it); checking
-data reuse the epoch's mapped MF parameters. The Gram matrix of the least squares dominates
-large problems.
+data reuse the epoch's mapped MF parameters and their degrees (shared by ridge="auto" and
+chkFIS), and [X, 1] of both data sets is formed once per run. The Gram matrix of the least
+squares dominates large problems; for full-grid product models above N P^2 = 2e7 it comes from
+`anfis_torch.lstsq.grid_normal_equations` (no design matrix; 6.5x fewer multiply-adds for 3
+inputs x 4 MFs). ridge="auto" adds one batched Cholesky solve per grid point (measured ~10 ms
+per epoch for 256 unknowns and 13 ridges).
 """
 
 from __future__ import annotations
