@@ -289,10 +289,11 @@ def grid_output(
         sum_r w_r = prod_i sum_j mu_i,j,
         sum_r w_r z_r = sum_{j_1} mu_1,j_1 ( ... sum_{j_n} mu_n,j_n z_(j_1 ... j_n) ),
 
-    so the output y = sum_r w_r z_r / sum_r w_r needs no (N, R) firing or normalised tensor: the
-    rule outputs z (one (N, n+1) x (n+1, R) product) are contracted input by input, from the
-    last. The values equal `anfis_output(normalize_firing(firing_strengths(...)), z)` to
-    rounding, with a far smaller autograd graph.
+    so the output y = sum_r w_r z_r / sum_r w_r needs no (N, R) firing or normalised tensor:
+    the last input's degrees and [x, 1] meet the consequents in one matrix product (see the
+    code), and the result is contracted input by input down to the first. The values equal
+    `anfis_output(normalize_firing(firing_strengths(...)), z)` to rounding, with a far smaller
+    autograd graph.
 
     Args:
         degrees: (..., N, n_inputs, K) MF degrees.
@@ -305,13 +306,17 @@ def grid_output(
         firing is 0 (callers put the mid-range there).
     """
     n_in, k = degrees.shape[-2], degrees.shape[-1]
-    # z = [x, 1] @ [a, c]^T: one matrix product (measured ~2.5x faster on CPU than addmm with
-    # its broadcast bias, and its backward is one product too)
     if x1 is None:
         x1 = torch.cat([X, torch.ones_like(X[..., :1])], dim=-1)
-    acc = x1 @ consequents.transpose(-1, -2)
     per_input = degrees.unbind(-2)
-    for i in range(n_in - 1, -1, -1):
+    # The last input and [x, 1] together: sum_{j_n, c} mu_n,j_n x1_c theta_(..., j_n), c is one
+    # (N, K (n+1)) x (K (n+1), K**(n-1)) matrix product with u = mu_n (x) x1 (row-wise Kronecker
+    # product), instead of z = x1 @ theta^T (N, K**n) contracted per sample. Its backward is two
+    # more such products; measured on 9,800 x 64 rules, float64: ~3x faster forward and backward.
+    u = (per_input[n_in - 1].unsqueeze(-1) * x1.unsqueeze(-2)).flatten(-2)
+    theta = consequents.unflatten(-2, (-1, k)).flatten(-2)  # (..., K**(n-1), K (n+1))
+    acc = u @ theta.transpose(-1, -2)
+    for i in range(n_in - 2, -1, -1):
         acc = _contract_last(acc.unflatten(-1, (-1, k)), per_input[i])
     num = acc.squeeze(-1)
     total = degrees.sum(dim=-1).prod(dim=-1)
