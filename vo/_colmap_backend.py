@@ -7,9 +7,11 @@ Pipeline (the backend ``"colmap"`` of `vo.reconstruct.BACKENDS`):
    or OPENCV / FULL_OPENCV when the intrinsics carry distortion). Bundle adjustment refines only
    the focal lengths (``refine_intrinsics``, on by default: it measurably reduces scale drift on
    forward motion); the principal point and distortion stay fixed.
-2. SIFT features (CPU) go into a COLMAP database. Frames with fewer than ``min_keypoints``
-   features (black, washed-out or covered frames) are left out of matching, so the matching
-   chain jumps over them instead of breaking.
+2. SIFT features (CPU) go into a COLMAP database, whose image ids are then renumbered in frame
+   order (the extractor numbers images as its threads finish them, and the mapper breaks ties
+   by id: without this, two runs on the same frames could build different models). Frames with
+   fewer than ``min_keypoints`` features (black, washed-out or covered frames) are left out of
+   matching, so the matching chain jumps over them instead of breaking.
 3. Sequential matching: each usable frame is matched to the next ``overlap`` usable frames (plus
    frames 2**k ahead with ``quadratic_overlap``), then geometric verification. Loop detection with
    a vocabulary tree is optional and off by default.
@@ -111,13 +113,22 @@ class ColmapOptions:
             Sim(3) 0.61 % -> 0.17 % of the path on kitti_seq2_nielsen (KITTI 01) and
             1.01 % -> 0.23 % on kitti00_f0-299, scale CV per 100 m 0.026 -> 0.012. Off trusts
             the calibration exactly.
+        final_calibrated_ba: After mapping, reset the camera of each model to ``seq.intrinsics``
+            and bundle-adjust poses and points once more with the intrinsics fixed.
         chunk_size: Frames per chunk; 0 maps the whole sequence at once. Chunks bound the cost
             of incremental mapping on long drives (measured on kitti00_f0-299: 0.21 % ATE with
             chunks of 200, 0.23 % in one piece, the same CPU time).
         chunk_overlap: Frames shared by consecutive chunks (used to join them).
         min_shared_frames: Registered frames two pieces must share to be joined.
         min_model_size: Smallest model COLMAP keeps, frames.
-        num_threads: Threads for extraction, matching and mapping (-1: all cores).
+        num_threads: Threads for feature extraction and matching (-1: all cores). Their output
+            does not depend on thread scheduling: the images are renumbered in frame order after
+            extraction and each pair's RANSAC is seeded with ``random_seed``.
+        mapper_num_threads: Threads for mapping (-1: all cores). 1 by default because it makes
+            the mapping reproducible: with more threads Ceres sums the bundle-adjustment
+            residuals in scheduling order, the poses differ in the last digits from run to run,
+            and on a drive that starts from rest such differences were seen to change which
+            initial pair succeeds and to split the drive into several models.
         random_seed: Seed of COLMAP's random number generator.
         show_progress: Show a progress bar over frames.
         keep_workdir: Keep the temporary folder (database, images, models) for inspection.
@@ -146,11 +157,13 @@ class ColmapOptions:
     ba_global_frames_ratio: float = 1.1
     min_tri_angle_deg: float = 1.5
     refine_intrinsics: bool = True
+    final_calibrated_ba: bool = False
     chunk_size: int = 200
     chunk_overlap: int = 20
     min_shared_frames: int = 3
     min_model_size: int = 10
     num_threads: int = 2
+    mapper_num_threads: int = 1
     random_seed: int = 0
     show_progress: bool = True
     keep_workdir: bool = False
@@ -224,10 +237,11 @@ class ColmapOptions:
                 f"ColmapOptions.chunk_size: must exceed chunk_overlap ({self.chunk_overlap}), "
                 f"got {self.chunk_size!r}"
             )
-        if self.num_threads == 0 or self.num_threads < -1:
-            raise ValueError(
-                f"ColmapOptions.num_threads: must be >= 1 or -1, got {self.num_threads!r}"
-            )
+        for name in ("num_threads", "mapper_num_threads"):
+            if getattr(self, name) == 0 or getattr(self, name) < -1:
+                raise ValueError(
+                    f"ColmapOptions.{name}: must be >= 1 or -1, got {getattr(self, name)!r}"
+                )
         if self.loop_detection and not self.vocab_tree_path:
             raise ValueError("ColmapOptions.vocab_tree_path: required when loop_detection is True")
         if self.vocab_tree_path is not None and not isinstance(self.vocab_tree_path, str):
@@ -453,6 +467,57 @@ def _extract(
     )
 
 
+def _order_image_ids(pycolmap: object, db_path: Path, names: list[str]) -> None:
+    """Renumber the database's images (and their frames) 1, 2, ... in frame order.
+
+    COLMAP's extractor numbers an image when its thread finishes it, so with several threads the
+    ids come in a different order from run to run (the features themselves do not change). The
+    mapper breaks ties by id (initial pair, next image), so the ids must not depend on thread
+    scheduling for the reconstruction to be reproducible. The database is rewritten (camera, rig,
+    frames, images, keypoints, descriptors; nothing is matched yet) with ids in `names` order.
+    """
+    db = pycolmap.Database.open(db_path)  # type: ignore[attr-defined]
+    try:
+        by_name = {img.name: img for img in db.read_all_images()}
+        order = [by_name[name] for name in names if name in by_name]
+        if [img.image_id for img in order] == list(range(1, len(order) + 1)):
+            return
+        cameras, rigs = db.read_all_cameras(), db.read_all_rigs()
+        frames = {frame.frame_id: frame for frame in db.read_all_frames()}
+        data = [
+            (
+                img,
+                frames[img.frame_id],
+                db.read_keypoints(img.image_id),
+                db.read_descriptors(img.image_id),
+            )
+            for img in order
+        ]
+    finally:
+        db.close()
+    tmp = db_path.with_name(db_path.stem + ".ordered" + db_path.suffix)
+    out = pycolmap.Database.open(tmp)  # type: ignore[attr-defined]
+    try:
+        for camera in cameras:
+            out.write_camera(camera, use_camera_id=True)
+        for rig in rigs:
+            out.write_rig(rig, use_rig_id=True)
+        for k, (img, old_frame, keypoints, descriptors) in enumerate(data, start=1):
+            frame = pycolmap.Frame()  # type: ignore[attr-defined]
+            frame.frame_id = k
+            frame.rig_id = old_frame.rig_id
+            (data_id,) = old_frame.data_ids
+            frame.add_data_id(pycolmap.data_t(data_id.sensor_id, k))  # type: ignore[attr-defined]
+            out.write_frame(frame, use_frame_id=True)
+            img.image_id, img.frame_id = k, k
+            out.write_image(img, use_image_id=True)
+            out.write_keypoints(k, keypoints)
+            out.write_descriptors(k, descriptors)
+    finally:
+        out.close()
+    os.replace(tmp, db_path)
+
+
 def _match(
     pycolmap: object, db_path: Path, work: Path, names: list[str], o: ColmapOptions
 ) -> tuple[dict[str, int], list[int]]:
@@ -505,7 +570,7 @@ def _match(
 def _incremental_options(pycolmap: object, o: ColmapOptions, names: list[str]) -> object:
     opts = pycolmap.IncrementalPipelineOptions()  # type: ignore[attr-defined]
     opts.image_names = names
-    opts.num_threads = o.num_threads
+    opts.num_threads = o.mapper_num_threads
     opts.random_seed = o.random_seed
     opts.extract_colors = False
     opts.multiple_models = True
@@ -524,7 +589,7 @@ def _incremental_options(pycolmap: object, o: ColmapOptions, names: list[str]) -
     m.abs_pose_refine_extra_params = False
     m.ba_local_num_images = o.ba_local_num_images
     m.filter_min_tri_angle = o.min_tri_angle_deg
-    m.num_threads = o.num_threads
+    m.num_threads = o.mapper_num_threads
     m.random_seed = o.random_seed
     opts.triangulation.min_angle = o.min_tri_angle_deg
     opts.triangulation.random_seed = o.random_seed
@@ -534,12 +599,12 @@ def _incremental_options(pycolmap: object, o: ColmapOptions, names: list[str]) -
 def _global_options(pycolmap: object, o: ColmapOptions, names: list[str]) -> object:
     opts = pycolmap.GlobalPipelineOptions()  # type: ignore[attr-defined]
     opts.image_names = names
-    opts.num_threads = o.num_threads
+    opts.num_threads = o.mapper_num_threads
     opts.random_seed = o.random_seed
     opts.multiple_models = True
     opts.min_model_size = o.min_model_size
     m = opts.mapper
-    m.num_threads = o.num_threads
+    m.num_threads = o.mapper_num_threads
     m.random_seed = o.random_seed
     m.global_positioning.use_gpu = False
     ba = m.bundle_adjustment
@@ -576,6 +641,7 @@ def _map_chunk(
     image_dir: Path,
     out_dir: Path,
     names: list[str],
+    camera_params: list[float],
     o: ColmapOptions,
     bar: tqdm,
 ) -> dict:
@@ -586,13 +652,35 @@ def _map_chunk(
         )
         bar.update(len(names))
         return models
-    return pycolmap.incremental_mapping(  # type: ignore[attr-defined]
+    models = pycolmap.incremental_mapping(  # type: ignore[attr-defined]
         db_path,
         image_dir,
         out_dir,
         _incremental_options(pycolmap, o, names),
         next_image_callback=lambda: bar.update(1),
     )
+    if o.final_calibrated_ba:
+        for rec in models.values():
+            _calibrated_bundle_adjustment(pycolmap, rec, camera_params, o)
+    return models
+
+
+def _calibrated_bundle_adjustment(
+    pycolmap: object, rec: object, camera_params: list[float], o: ColmapOptions
+) -> None:
+    """Reset the camera of `rec` to the calibration and bundle-adjust it with intrinsics fixed.
+
+    Undoes the focal drift of intrinsics refinement in the final poses (poses and points move).
+    """
+    for camera in rec.cameras.values():  # type: ignore[attr-defined]
+        camera.params = camera_params
+    ba = pycolmap.BundleAdjustmentOptions()  # type: ignore[attr-defined]
+    ba.refine_focal_length = False
+    ba.refine_principal_point = False
+    ba.refine_extra_params = False
+    ba.print_summary = False
+    ba.ceres.solver_options.num_threads = o.mapper_num_threads
+    pycolmap.bundle_adjustment(rec, ba)  # type: ignore[attr-defined]
 
 
 def _two_view_inliers(
@@ -656,9 +744,11 @@ def run_colmap(seq: Sequence, options: ColmapOptions) -> VoTrajectory:
             db_path = work / "database.db"
             logger.info("colmap: extracting SIFT features of %d frames of %s", n, name)
             _extract(pycolmap, db_path, image_dir, names, seq, options)
+            _order_image_ids(pycolmap, db_path, names)
             t_extract = time.perf_counter()
             ids, usable = _match(pycolmap, db_path, work, names, options)
             t_match = time.perf_counter()
+            camera_params = [float(v) for v in _camera_spec(seq)[1].split(",")]
             chunks = _chunks(n, options.chunk_size, options.chunk_overlap)
             pieces: list[_Piece] = []
             with tqdm(
@@ -678,6 +768,7 @@ def run_colmap(seq: Sequence, options: ColmapOptions) -> VoTrajectory:
                         image_dir,
                         work / "sparse" / f"{c:03d}",
                         chunk_names,
+                        camera_params,
                         options,
                         bar,
                     )

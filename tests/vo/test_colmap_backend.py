@@ -13,6 +13,7 @@ from vo._colmap_backend import (
     ColmapOptions,
     _chunks,
     _join_pieces,
+    _order_image_ids,
     _pairs,
     _Piece,
     _sim3_from_poses,
@@ -41,6 +42,7 @@ from vo.reconstruct import bridge_invalid_poses
         ("chunk_overlap", 2),
         ("min_shared_frames", 1),
         ("num_threads", 0),
+        ("mapper_num_threads", -2),
         ("refine_intrinsics", "yes"),
         ("vocab_tree_path", 3),
     ],
@@ -162,6 +164,58 @@ def test_bridge_interpolates_invalid_frames_in_time() -> None:
     np.testing.assert_allclose(Rotation.from_matrix(out[2, :3, :3]).as_euler("xyz")[1], 0.2)
     np.testing.assert_allclose(out[4], T[3])  # held at the end
     np.testing.assert_array_equal(out[valid], T[valid])
+
+
+def _database_in_reverse_order(path: Path, names: list[str]) -> dict[str, np.ndarray]:
+    """A COLMAP database whose images were written last name first (as threads may finish)."""
+    import pycolmap
+
+    rng = np.random.default_rng(3)
+    db = pycolmap.Database.open(path)
+    camera = pycolmap.Camera.create_from_model_name(1, "PINHOLE", 100.0, 64, 48)
+    db.write_camera(camera, use_camera_id=True)
+    rig = pycolmap.Rig()
+    rig.rig_id = 1
+    rig.add_ref_sensor(camera.sensor_id)
+    db.write_rig(rig, use_rig_id=True)
+    keypoints = {}
+    for k, name in enumerate(reversed(names), start=1):
+        frame = pycolmap.Frame()
+        frame.frame_id, frame.rig_id = k, 1
+        frame.add_data_id(pycolmap.data_t(camera.sensor_id, k))
+        db.write_frame(frame, use_frame_id=True)
+        image = pycolmap.Image(name=name, camera_id=1, frame_id=k, image_id=k)
+        db.write_image(image, use_image_id=True)
+        keypoints[name] = rng.uniform(0, 40, (5 + k, 6)).astype(np.float32)
+        db.write_keypoints(k, keypoints[name])
+        descriptors = rng.integers(0, 255, (5 + k, 128), dtype=np.uint8)
+        db.write_descriptors(
+            k, pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT, descriptors)
+        )
+    db.close()
+    return keypoints
+
+
+def test_order_image_ids_renumbers_in_frame_order(tmp_path: Path) -> None:
+    import pycolmap
+
+    names = [f"{i:06d}.png" for i in range(4)]
+    path = tmp_path / "database.db"
+    keypoints = _database_in_reverse_order(path, names)
+    _order_image_ids(pycolmap, path, names)
+    db = pycolmap.Database.open(path)
+    try:
+        images = {img.name: img for img in db.read_all_images()}
+        assert [images[n].image_id for n in names] == [1, 2, 3, 4]
+        assert [images[n].frame_id for n in names] == [1, 2, 3, 4]
+        frames = {f.frame_id: f for f in db.read_all_frames()}
+        for n in names:
+            (data_id,) = frames[images[n].frame_id].data_ids
+            assert data_id.id == images[n].image_id
+            np.testing.assert_array_equal(db.read_keypoints(images[n].image_id), keypoints[n])
+            assert db.num_descriptors_for_image(images[n].image_id) == len(keypoints[n])
+    finally:
+        db.close()
 
 
 # ---------------------------------------------------------------------------------------------
