@@ -11,3 +11,4 @@ defaults:
 trainer:
   epochs: 100
   ridge: null  # MATLAB's anfis: plain least squares, no regularisation
+  ridge_target: zero

@@ -10,6 +10,7 @@ defaults:
 trainer:
   epochs: 100
   ridge: null  # MATLAB's anfis: plain least squares, no regularisation
+  ridge_target: zero
 # the paper's inputs: the raw monocular translation (anfis=default feeds v_vo_scaled)
 anfis:
   signals: [omega_vo, v_vo, v_tacho]

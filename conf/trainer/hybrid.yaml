@@ -15,4 +15,4 @@ threads: 1
 # extrapolates badly on the test route (rules that rarely fire get wild consequents).
 ridge: auto
 # what the ridge shrinks toward: zero, or pooled (one linear model shared by all rules)
-ridge_target: zero
+ridge_target: pooled
