@@ -172,7 +172,7 @@ def test_kitti00_excerpt_end_to_end_accuracy_and_scale_consistency(shared_data):
     np.testing.assert_allclose(traj.T_world_cam[0], np.eye(4), atol=1e-9)  # world = first camera
     ref = base.ground_truth.positions_m
     err = ate(base.times_s, traj.positions_m, ref, align="sim3")
-    # measured: 0.29 % of the 84 m path and a scale CV of 0.013 (the target is 1 %)
+    # measured: 0.30 % of the 84 m path and a scale CV of 0.015 (USAC init; the target is 1 %)
     assert err.rmse_pct < 0.4
     assert scale_consistency(traj.positions_m, ref) < 0.025
     assert (traj.n_inliers[1:] >= OpenCVOptions().min_pnp_inliers).all()
@@ -190,6 +190,6 @@ def test_synthetic_drive_end_to_end_accuracy_and_scale_consistency(tmp_path):
     assert traj.is_valid.all()
     ref = seq.exact_ground_truth.positions_m
     err = ate(seq.times_s, traj.positions_m, ref, align="sim3")
-    # measured (generator of 19:50, seed 7): 0.05 % of the 22 m path, scale CV 0.013
+    # measured (generator of 19:50, seed 7, USAC init): 0.05 % of the 22 m path, scale CV 0.014
     assert err.rmse_pct < 0.1
     assert scale_consistency(traj.positions_m, ref) < 0.045
