@@ -3,6 +3,10 @@
 # 9,800 train / 4,100 test), 4 gaussmf per input, 64 rules, linear consequents, hybrid learning,
 # with the paper's names for inputs, MFs and output.
 #   python -m experiments.pipeline experiment=paper_fusion
+# MATLAB's anfis has no regularisation, and neither has this run (trainer.ridge: null). On the
+# generated paper-scale drive the raw-v_vo system then extrapolates badly on the test route
+# (measured: 22.7 % MAE vs exact); `trainer.ridge=auto trainer.ridge_target=pooled` gave 5.1 %,
+# the main job's v_vo_scaled input 2.1 % (the paper reports about 4 % on its own data).
 defaults:
   - override /dataset: paper_scale
   - override /anfis: paper
