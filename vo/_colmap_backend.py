@@ -112,9 +112,13 @@ class ColmapOptions:
             default because it was measured to cut the scale drift of forward driving: ATE after
             Sim(3) 0.61 % -> 0.17 % of the path on kitti_seq2_nielsen (KITTI 01) and
             1.01 % -> 0.23 % on kitti00_f0-299, scale CV per 100 m 0.026 -> 0.012. Off trusts
-            the calibration exactly.
-        final_calibrated_ba: After mapping, reset the camera of each model to ``seq.intrinsics``
-            and bundle-adjust poses and points once more with the intrinsics fixed.
+            the calibration exactly. What it trades (measured on kitti05_f0-299, whose 94 deg
+            right turn at frames 100-160 is driven slowly, 0.35-0.4 m per frame): forward motion
+            leaves the focal length nearly unobserved, and refined it settles about 3 % below the
+            calibration (fx 684, fy 668 px for 707), so the turn comes out 2.7 deg too wide
+            (97.1 deg); with the calibrated focal the turn is right (94.5 deg) but the scale
+            jumps by 9 % across it, 2.04 % ATE against 0.57 % (0.95 % when the refined models are
+            bundle-adjusted once more with the calibration fixed).
         chunk_size: Frames per chunk; 0 maps the whole sequence at once. Chunks bound the cost
             of incremental mapping on long drives (measured on kitti00_f0-299: 0.21 % ATE with
             chunks of 200, 0.23 % in one piece, the same CPU time).
@@ -157,7 +161,6 @@ class ColmapOptions:
     ba_global_frames_ratio: float = 1.1
     min_tri_angle_deg: float = 1.5
     refine_intrinsics: bool = True
-    final_calibrated_ba: bool = False
     chunk_size: int = 200
     chunk_overlap: int = 20
     min_shared_frames: int = 3
@@ -641,7 +644,6 @@ def _map_chunk(
     image_dir: Path,
     out_dir: Path,
     names: list[str],
-    camera_params: list[float],
     o: ColmapOptions,
     bar: tqdm,
 ) -> dict:
@@ -652,35 +654,13 @@ def _map_chunk(
         )
         bar.update(len(names))
         return models
-    models = pycolmap.incremental_mapping(  # type: ignore[attr-defined]
+    return pycolmap.incremental_mapping(  # type: ignore[attr-defined]
         db_path,
         image_dir,
         out_dir,
         _incremental_options(pycolmap, o, names),
         next_image_callback=lambda: bar.update(1),
     )
-    if o.final_calibrated_ba:
-        for rec in models.values():
-            _calibrated_bundle_adjustment(pycolmap, rec, camera_params, o)
-    return models
-
-
-def _calibrated_bundle_adjustment(
-    pycolmap: object, rec: object, camera_params: list[float], o: ColmapOptions
-) -> None:
-    """Reset the camera of `rec` to the calibration and bundle-adjust it with intrinsics fixed.
-
-    Undoes the focal drift of intrinsics refinement in the final poses (poses and points move).
-    """
-    for camera in rec.cameras.values():  # type: ignore[attr-defined]
-        camera.params = camera_params
-    ba = pycolmap.BundleAdjustmentOptions()  # type: ignore[attr-defined]
-    ba.refine_focal_length = False
-    ba.refine_principal_point = False
-    ba.refine_extra_params = False
-    ba.print_summary = False
-    ba.ceres.solver_options.num_threads = o.mapper_num_threads
-    pycolmap.bundle_adjustment(rec, ba)  # type: ignore[attr-defined]
 
 
 def _two_view_inliers(
@@ -748,7 +728,6 @@ def run_colmap(seq: Sequence, options: ColmapOptions) -> VoTrajectory:
             t_extract = time.perf_counter()
             ids, usable = _match(pycolmap, db_path, work, names, options)
             t_match = time.perf_counter()
-            camera_params = [float(v) for v in _camera_spec(seq)[1].split(",")]
             chunks = _chunks(n, options.chunk_size, options.chunk_overlap)
             pieces: list[_Piece] = []
             with tqdm(
@@ -768,7 +747,6 @@ def run_colmap(seq: Sequence, options: ColmapOptions) -> VoTrajectory:
                         image_dir,
                         work / "sparse" / f"{c:03d}",
                         chunk_names,
-                        camera_params,
                         options,
                         bar,
                     )

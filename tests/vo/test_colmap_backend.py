@@ -278,3 +278,33 @@ def test_black_frames_are_invalid_and_bridged(nielsen, tmp_path: Path) -> None:
     v = traj.is_valid
     err = ate(traj.times_s[v], traj.positions_m[v], seq.ground_truth.positions_m[v])
     assert err.rmse_pct < 0.3  # measured 0.12 % on the valid frames of this 32-frame excerpt
+
+
+# ---------------------------------------------------------------------------------------------
+# end to end on a generated drive
+
+
+@pytest.mark.slow
+def test_generated_drive_from_rest_end_to_end(tmp_path: Path) -> None:
+    """A 60-frame generated drive that starts from rest (little parallax at first), end to end.
+
+    Before the image ids were renumbered in frame order, fresh runs on these frames could split
+    the drive into several models (42 of 60 frames valid in one such run); now every run gives
+    the same poses.
+    """
+    from vo.datasets import open_sequence
+    from vo.metrics import ate, scale_consistency
+    from vo.synth import DriveConfig, generate
+
+    folder = generate(DriveConfig(frames=60, seed=7), tmp_path / "drive", progress=False)
+    seq = open_sequence(folder)
+    traj = run_colmap(seq, ColmapOptions(**FAST))
+    assert traj.is_valid.all()
+    assert (traj.n_tracked > 100).all()  # measured >= 257
+    np.testing.assert_allclose(traj.T_world_cam[0], np.eye(4), atol=1e-9)
+    ref = seq.exact_ground_truth.positions_m
+    err = ate(seq.times_s, traj.positions_m, ref, align="sim3")
+    # measured in 3 fresh processes (generator version 2, seed 7), identical poses each time:
+    # 0.042 % of the 10.1 m path, scale CV 0.0085, 38-41 CPU s (about 35 s on 2 idle cores)
+    assert err.rmse_pct < 0.1
+    assert scale_consistency(traj.positions_m, ref) < 0.02
