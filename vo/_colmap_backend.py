@@ -78,8 +78,10 @@ class ColmapOptions:
     an incremental mapper that can initialise on forward motion (the global mapper was measured
     slower and less accurate: 1.13 % against 1.01 % ATE on kitti00_f0-299 with fixed intrinsics).
     Measured with the defaults (ATE after Sim(3), % of path; CPU seconds per frame, both cores
-    summed): kitti_seq2_nielsen 0.17 %, 0.40 s; kitti00_f0-299 0.21 %, 0.58 s; kitti05_f0-299
-    0.52 % (one piece), 0.68 s. On an otherwise idle 2-core machine that is about 0.3 s per frame.
+    summed; `bench.bench_vo` at load average 3-5 on 2 cores): kitti_seq2_nielsen 0.17 %, 0.45 s;
+    kitti00_f0-299 0.21 %, 0.63 s; kitti05_f0-299 0.57 % (one piece), 0.71 s. Alone at load ~1-3
+    kitti05_f0-299 took 0.73 s per frame of wall time (extract 0.30, match 0.16, map 0.28).
+    Every run on the same frames gives the same poses (see ``num_threads``, ``mapper_num_threads``).
 
     Attributes:
         max_num_features: SIFT features kept per image.
@@ -130,9 +132,9 @@ class ColmapOptions:
             extraction and each pair's RANSAC is seeded with ``random_seed``.
         mapper_num_threads: Threads for mapping (-1: all cores). 1 by default because it makes
             the mapping reproducible: with more threads Ceres sums the bundle-adjustment
-            residuals in scheduling order, the poses differ in the last digits from run to run,
-            and on a drive that starts from rest such differences were seen to change which
-            initial pair succeeds and to split the drive into several models.
+            residuals in scheduling order and two runs on the same database differed (on a
+            generated drive from rest: another first initial pair, refined focal 325 vs 332 px);
+            single-threaded, repeated runs gave identical poses at the same mapping time.
         random_seed: Seed of COLMAP's random number generator.
         show_progress: Show a progress bar over frames.
         keep_workdir: Keep the temporary folder (database, images, models) for inspection.
