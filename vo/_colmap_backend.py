@@ -123,7 +123,8 @@ class ColmapOptions:
             bundle-adjusted once more with the calibration fixed).
         chunk_size: Frames per chunk; 0 maps the whole sequence at once. Chunks bound the cost
             of incremental mapping on long drives (measured on kitti00_f0-299: 0.21 % ATE with
-            chunks of 200, 0.23 % in one piece, the same CPU time).
+            chunks of 200, 0.23 % in one piece, the same CPU time; on kitti05_f0-299 0.57 %
+            with chunks, 0.52 % in one piece at 0.37 against 0.26 CPU s per frame of mapping).
         chunk_overlap: Frames shared by consecutive chunks (used to join them).
         min_shared_frames: Registered frames two pieces must share to be joined.
         min_model_size: Smallest model COLMAP keeps, frames.
