@@ -207,7 +207,7 @@ def speed_steps(
         speed_times_s: (M,) seconds, strictly increasing.
         speed_mps: (M,) speeds, m/s, finite and >= 0.
         max_extrapolation_s: How far outside the speed log's span images may lie (the first
-            or last segment is extended).
+            or last speed is held there: extending a segment could turn a speed negative).
         what: Name of the signal for error messages.
 
     Returns:
@@ -234,10 +234,12 @@ def speed_steps(
         return np.diff(t) * v[0]
     h = np.diff(ts)
     cumulative = np.concatenate([[0.0], np.cumsum(0.5 * (v[:-1] + v[1:]) * h)])
-    seg = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, ts.shape[0] - 2)
-    tau = t - ts[seg]
+    inside = np.clip(t, ts[0], ts[-1])
+    seg = np.clip(np.searchsorted(ts, inside, side="right") - 1, 0, ts.shape[0] - 2)
+    tau = inside - ts[seg]
     slope = (v[seg + 1] - v[seg]) / h[seg]
     distance = cumulative[seg] + v[seg] * tau + 0.5 * slope * tau * tau
+    distance += v[0] * np.minimum(t - ts[0], 0.0) + v[-1] * np.maximum(t - ts[-1], 0.0)
     return np.diff(distance)
 
 

@@ -217,6 +217,16 @@ def test_speed_steps_integrate_the_linear_speed_exactly():
     np.testing.assert_allclose(speed_steps([3.0, 3.5], [3.2], [4.0]), [2.0])
 
 
+def test_speed_steps_hold_the_end_speeds_outside_the_log():
+    # a car pulling away: extending the first segment backwards would give a negative speed
+    steps = speed_steps(
+        np.array([-0.8, -0.4, 0.0, 0.5]), np.array([0.0, 1.0]), np.array([0.1, 3.1])
+    )
+    np.testing.assert_allclose(steps, [0.04, 0.04, 0.1 * 0.5 + 0.5 * 3.0 * 0.25])
+    late = speed_steps(np.array([0.5, 1.0, 1.5]), np.array([0.0, 1.0]), np.array([1.0, 2.0]))
+    np.testing.assert_allclose(late, [0.5 * 1.5 + 0.5 * 0.5 * 0.5, 1.0])
+
+
 def test_speed_steps_reject_a_log_that_misses_the_images_or_a_negative_speed():
     with pytest.raises(RecordingError, match="does not overlap"):
         speed_steps(np.array([0.0, 5.0]), np.array([0.0, 1.0]), np.array([1.0, 1.0]))
