@@ -6,7 +6,9 @@ Layout (see docs of :func:`vo.datasets.open_sequence`)::
     DIR/times.txt               one capture time per image, seconds since the UTC midnight of
                                 the recording date (so NMEA hhmmss.ss is on the same clock)
     DIR/distances.txt           cumulative tachometer distance at each image, metres (optional)
-    DIR/gps.nmea | gps.csv      GPS log (optional; NMEA $GPGGA/$GPRMC with checksums)
+    DIR/gps.nmea | gps.csv      GPS log (optional; NMEA $GPGGA/$GPRMC with checksums, RMC's
+                                speed over ground kept; CSV time,latitude,longitude[,altitude]
+                                [,speed m/s])
     DIR/camera.yaml             fx, fy, cx, cy, width, height, distortion [k1, k2, p1, p2, k3],
                                 optional gps_origin {latitude, longitude, altitude}
     DIR/tacho_pulses.txt        optional raw pulse times, seconds
