@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from vo.errors import VoError
-from vo.signals import INPUT_NAMES, Signals
+from vo.signals import INPUT_NAMES, Signals, fill_index
 
 if TYPE_CHECKING:
     import torch
@@ -102,10 +102,7 @@ def _fill_unmeasured(scales: np.ndarray, measured: np.ndarray) -> np.ndarray:
         raise FusionError(
             "no scale interval has both camera and wheel motion; cannot compensate the scale"
         )
-    idx = np.where(measured, np.arange(measured.shape[0]), 0)
-    np.maximum.accumulate(idx, out=idx)
-    idx[: int(np.argmax(measured))] = int(np.argmax(measured))  # leading: the first measured
-    return scales[idx]
+    return scales[fill_index(measured)]  # leading windows take the first measured one
 
 
 def mapping_scales(

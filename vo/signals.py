@@ -49,6 +49,7 @@ __all__ = [
     "Signals",
     "TrainingTable",
     "compute_signals",
+    "fill_index",
     "ground_truth_steps",
     "headings",
     "initial_heading",
@@ -93,6 +94,29 @@ def _check_xz(positions_xz: np.ndarray, name: str = "positions_xz") -> np.ndarra
     return p
 
 
+def fill_index(is_known: np.ndarray) -> np.ndarray:
+    """For each sample, the index of the last known sample at or before it (forward fill).
+
+    Samples before the first known one take the first known one.
+
+    Args:
+        is_known: (K,) bool with at least one True.
+
+    Returns:
+        (K,) int indices into the samples.
+
+    Example:
+        >>> fill_index(np.array([False, True, False, False, True])).tolist()
+        [1, 1, 1, 1, 4]
+    """
+    known = np.asarray(is_known, dtype=bool)
+    idx = np.where(known, np.arange(known.shape[0]), 0)
+    np.maximum.accumulate(idx, out=idx)
+    first = int(np.argmax(known))
+    idx[:first] = first
+    return idx
+
+
 def headings(positions_xz: np.ndarray, *, min_step: float = 0.0) -> np.ndarray:
     """Heading of each step (Eqs. 2-3), holding the previous one over steps <= ``min_step``.
 
@@ -112,11 +136,7 @@ def headings(positions_xz: np.ndarray, *, min_step: float = 0.0) -> np.ndarray:
     if not np.any(moving):
         return np.zeros_like(v)
     # forward fill the headings of moving steps; leading stops take the first heading
-    idx = np.where(moving, np.arange(v.shape[0]), 0)
-    np.maximum.accumulate(idx, out=idx)
-    first = int(np.argmax(moving))
-    idx[:first] = first
-    return wrap_angle(theta[idx])
+    return wrap_angle(theta[fill_index(moving)])
 
 
 def initial_heading(positions_xz: np.ndarray, *, min_step: float = 0.0) -> float:
@@ -295,10 +315,8 @@ def tacho_scaled_vo(
     if not np.any(moving):
         return np.zeros_like(vo)
     ratio = np.where(moving, wheel / np.where(moving, cam, 1.0), np.nan)
-    idx = np.where(moving, k, -1)
-    np.maximum.accumulate(idx, out=idx)  # carry the previous moving window's ratio forward
-    idx[idx < 0] = int(np.argmax(moving))  # leading windows take the first moving one
-    return vo * ratio[idx]
+    # carry the previous moving window's ratio forward; leading windows take the first one
+    return vo * ratio[fill_index(moving)]
 
 
 @dataclass(frozen=True, eq=False)
