@@ -106,10 +106,11 @@ def _use_gps_speed(seq: Sequence, gps_steps: GpsSteps) -> bool:
     """Whether the recording's per-step ground truth comes from the GPS speed over ground."""
     from vo.errors import RecordingError
 
+    if gps_steps is GpsSteps.position:
+        return False
     gt, fixes = seq.ground_truth, seq.gps_fixes
-    is_gps = gt is not None and gt.source == "gps" and fixes is not None
-    if gps_steps is GpsSteps.position or not is_gps:
-        if gps_steps is GpsSteps.speed and not is_gps:
+    if gt is None or gt.source != "gps" or fixes is None:
+        if gps_steps is GpsSteps.speed:
             raise RecordingError(
                 f"{seq.root}: fusion.gps_steps=speed, but the ground truth is not a GPS log"
             )
