@@ -699,10 +699,75 @@ class MFType:
                 cols.append(cols[i - 1] + inc)
         return torch.stack(cols, dim=-1)
 
+    def project(self, params: Tensor) -> Tensor:
+        """The valid parameters nearest to any finite ``params (..., P)`` (a new tensor).
+
+        Used after a gradient step taken on MATLAB's parameters themselves (the hybrid
+        trainer's ``premise_space="matlab"``): ``WIDTH`` parameters become ``|p|`` and
+        ``POSITIVE`` ones at least the dtype's ``sqrt(tiny)`` floor; crossed ``STEP`` pairs
+        their :meth:`canonical` midpoints; and each run of break points linked by ``ORDERED``
+        / ``STEP`` roles its Euclidean projection onto non-decreasing sequences (isotonic
+        regression: crossed neighbours meet at their mean). Valid parameters come back
+        unchanged, apart from ``WIDTH`` signs and crossed ``STEP`` pairs (the same function).
+        """
+        out = self.canonical(params)
+        floor = torch.finfo(out.dtype).tiny ** 0.5
+        is_width, is_positive = _role_columns(self.roles, out.device)
+        if bool(is_positive.any()):  # structural (no sync): the roles are fixed per type
+            out = torch.where(is_width, out.abs(), out)
+            out = torch.where(is_positive, out.clamp(min=floor), out)
+        for start, stop in _ordered_runs(self.roles):
+            out[..., start:stop] = _isotonic(out[..., start:stop])
+        return out
+
     def peak(self, params: Sequence[float]) -> float | None:
         """A point where the degree is exactly 1, or None if the MF only approaches 1."""
         canon = self.canonical(torch.as_tensor([float(v) for v in params], dtype=torch.float64))
         return self.peak_fn(canon.tolist())
+
+
+@functools.lru_cache(maxsize=64)
+def _role_columns(roles: tuple[ParamRole, ...], device: torch.device) -> tuple[Tensor, Tensor]:
+    """(P,) bool masks of the ``WIDTH`` columns and of the ``WIDTH`` or ``POSITIVE`` ones."""
+    width = [r is ParamRole.WIDTH for r in roles]
+    positive = [r in (ParamRole.WIDTH, ParamRole.POSITIVE) for r in roles]
+    return (
+        torch.tensor(width, dtype=torch.bool, device=device),
+        torch.tensor(positive, dtype=torch.bool, device=device),
+    )
+
+
+@functools.lru_cache(maxsize=64)
+def _ordered_runs(roles: tuple[ParamRole, ...]) -> tuple[tuple[int, int], ...]:
+    """Column ranges [start, stop) of break points linked by ``ORDERED`` / ``STEP`` roles."""
+    runs, start = [], None
+    for i, role in enumerate((*roles, ParamRole.REAL)):
+        linked = role in (ParamRole.ORDERED, ParamRole.STEP)
+        if linked and start is None:
+            start = i - 1
+        elif not linked and start is not None:
+            runs.append((start, i))
+            start = None
+    return tuple(runs)
+
+
+def _isotonic(v: Tensor) -> Tensor:
+    """Euclidean projection of each row of ``v (..., L)`` onto non-decreasing sequences.
+
+    The min-max formula of isotonic regression, y_i = max_{j <= i} min_{k >= i} mean(v_j..v_k),
+    on all L^2 window means at once (break-point runs are at most 4 long).
+    """
+    n = v.shape[-1]
+    csum = torch.nn.functional.pad(v.cumsum(-1), (1, 0))
+    j = torch.arange(n, device=v.device)
+    length = (j.view(1, n) - j.view(n, 1) + 1).to(v.dtype)  # [j, k] = k - j + 1
+    means = (csum[..., 1:].unsqueeze(-2) - csum[..., :-1].unsqueeze(-1)) / length.clamp(min=1)
+    i = j.view(n, 1, 1)
+    # [i, j, k]: the window (j, k) counts for y_i when j <= i <= k
+    upper = torch.where(j.view(1, 1, n) >= i, means.unsqueeze(-3), math.inf)
+    lower = torch.where(j.view(1, n) <= j.view(n, 1), upper.amin(-1), -math.inf)
+    is_sorted = (v[..., 1:] >= v[..., :-1]).all(dim=-1, keepdim=True)
+    return torch.where(is_sorted, v, lower.amax(-1))  # ordered rows exactly, not by the means
 
 
 @functools.lru_cache(maxsize=64)
@@ -963,11 +1028,23 @@ class MembershipFunctions(nn.Module):
         """Current MATLAB parameters per type group, ``(k, P)`` or ``(B, k, P)``, differentiable."""
         return {name: MF_TYPES[name].from_free(self.free[name]) for name, _ in self.groups}
 
-    def forward(self, x: Tensor) -> Tensor:
+    def set_params(self, values: dict[str, Tensor]) -> None:
+        """Store MATLAB parameters per type group (as :meth:`param_tensors` gives them).
+
+        Args:
+            values: type name -> valid parameters ``(k, P)`` (or ``(B, k, P)``) of that group.
+        """
+        with torch.no_grad():
+            for name, _ in self.groups:
+                self.free[name].copy_(MF_TYPES[name].to_free(values[name]))
+
+    def forward(self, x: Tensor, params: dict[str, Tensor] | None = None) -> Tensor:
         """Membership degrees of ``x``.
 
         Args:
             x: points, shape ``(...)``; with a model batch, shape ``(B, ...)``.
+            params: MATLAB parameters per type group to evaluate instead of the stored ones
+                (as :meth:`param_tensors` gives them), or None.
 
         Returns:
             Degrees, shape ``(..., n_mfs)`` (or ``(B, ..., n_mfs)``), MFs in construction order.
@@ -980,7 +1057,7 @@ class MembershipFunctions(nn.Module):
             )
         xe = x.unsqueeze(-1)
         for name, _ in self.groups:
-            p = MF_TYPES[name].from_free(self.free[name])
+            p = MF_TYPES[name].from_free(self.free[name]) if params is None else params[name]
             if self.batch_size is not None:
                 b, k, n_p = p.shape
                 p = p.reshape(b, *([1] * (x.ndim - 1)), k, n_p)

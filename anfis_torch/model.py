@@ -34,7 +34,7 @@ from torch import Tensor, nn
 
 from anfis_torch.errors import DataError, InvalidParameterError
 from anfis_torch.lstsq import consequent_design_matrix
-from anfis_torch.membership import MF_TYPES, MembershipFunctions, get_mf_type
+from anfis_torch.membership import MF_TYPES, MembershipFunctions, MFType, get_mf_type
 from anfis_torch.spec import (
     AndMethod,
     DefuzzMethod,
@@ -60,6 +60,9 @@ __all__ = [
 ]
 
 Order = Literal["constant", "linear"]
+PremiseValues = Tensor | list[dict[str, Tensor]]
+"""MATLAB parameters of all MFs: stacked (n_in, k, P) / (B, 1, n_in, k, P) when every input has
+the same MF type and count, else per input a dict type name -> (k, P) / (B, k, P)."""
 _AND_METHODS: tuple[str, ...] = ("prod", "min")
 _OR_METHODS: tuple[str, ...] = ("probor", "max")
 _DEFUZZ_METHODS: tuple[str, ...] = ("wtaver", "wtsum")
@@ -920,15 +923,54 @@ class ANFIS(nn.Module):
         params = uniform.from_free(free)
         return params.unsqueeze(-4) if self.batch_size is not None else params
 
-    def _degrees_of(self, X: Tensor, params: Tensor | None) -> Tensor:
-        """`degrees` with the parameters of `_stacked_mf_params` (None: per-input modules)."""
-        if params is not None:
+    def _degrees_of(self, X: Tensor, params: PremiseValues | None) -> Tensor:
+        """`degrees` with the parameters of `_premise_values` (None: the stored ones)."""
+        if isinstance(params, Tensor):
             return self._uniform_mf.fn(X.unsqueeze(-1), params)  # type: ignore[union-attr]
-        per_input = [module(X[..., i]) for i, module in enumerate(self.mfs)]
+        if params is None and self._uniform_mf is not None:
+            return self._degrees_of(X, self._stacked_mf_params())
+        per_input = [
+            module(X[..., i], None if params is None else params[i])
+            for i, module in enumerate(self.mfs)
+        ]
         k = max(d.shape[-1] for d in per_input)
         if any(d.shape[-1] != k for d in per_input):
             per_input = [nn.functional.pad(d, (0, k - d.shape[-1])) for d in per_input]
         return torch.stack(per_input, dim=-2)
+
+    def _premise_values(self) -> PremiseValues:
+        """The MATLAB parameters of all MFs, in the form `_degrees_of` takes (differentiable).
+
+        The stacked tensor of `_stacked_mf_params` in the uniform case, else one dict per input
+        (type name -> (k, P) or (B, k, P)) as `MembershipFunctions.param_tensors` gives it.
+        """
+        stacked = self._stacked_mf_params()
+        if stacked is not None:
+            return stacked
+        return [module.param_tensors() for module in self.mfs]
+
+    def _set_premise_values(self, values: PremiseValues, *, project: bool = False) -> None:
+        """Store MATLAB parameters given in the form of `_premise_values`.
+
+        Args:
+            values: the parameters; they must be valid unless `project`.
+            project: first replace them by the nearest valid ones (`MFType.project`).
+        """
+        with torch.no_grad():
+            if isinstance(values, Tensor):
+                t: MFType = self._uniform_mf  # type: ignore[assignment]  # set: uniform case
+                if project:
+                    values = t.project(values)
+                free = t.to_free(values)
+                if self.batch_size is not None:
+                    free = free.squeeze(-4)  # (B, 1, n_in, k, P) -> (B, n_in, k, P)
+                targets = [module.free[t.name] for module in self.mfs]
+                torch._foreach_copy_(targets, list(free.unbind(-3)))
+                return
+            for module, groups in zip(self.mfs, values, strict=True):
+                if project:
+                    groups = {name: MF_TYPES[name].project(v) for name, v in groups.items()}
+                module.set_params(groups)
 
     def _uniform_type(self) -> str | None:
         """The one MF type shared by all inputs with equal MF counts, else None."""

@@ -45,6 +45,7 @@ class ANFISRegressor(RegressorMixin, BaseEstimator):
             "auto" (chosen per epoch on checking data: pass X_check, y_check to `fit`).
         ridge_target: "zero" or "pooled" (shrink toward one shared linear model).
         ridge_grid: candidate ridges of ridge="auto" (None: the library's grid).
+        premise_space: "free" or "matlab": where the hybrid premise step is taken (see `fit`).
 
     Example:
         >>> import numpy as np
@@ -72,6 +73,7 @@ class ANFISRegressor(RegressorMixin, BaseEstimator):
         ridge: float | Literal["auto"] | None = None,
         ridge_target: Literal["zero", "pooled"] = "zero",
         ridge_grid: tuple[float, ...] | None = None,
+        premise_space: Literal["free", "matlab"] = "free",
     ) -> None:
         self.n_mfs = n_mfs
         self.mf_type = mf_type
@@ -89,6 +91,7 @@ class ANFISRegressor(RegressorMixin, BaseEstimator):
         self.ridge = ridge
         self.ridge_target = ridge_target
         self.ridge_grid = ridge_grid
+        self.premise_space = premise_space
 
     def _torch_dtype(self) -> torch.dtype:
         if self.dtype not in ("float64", "float32"):
@@ -149,6 +152,7 @@ class ANFISRegressor(RegressorMixin, BaseEstimator):
             ridge=self.ridge,
             ridge_target=self.ridge_target,
             ridge_grid=self.ridge_grid,
+            premise_space=self.premise_space,
         )
         self.model_: ANFIS = model
         self.n_features_in_ = Xt.shape[1]

@@ -10,8 +10,15 @@ Hybrid learning (Jang 1993; MATLAB `anfis`), one epoch:
 3. the run stops when the training RMSE reaches `error_goal`;
 4. backward pass: one gradient step on the premise parameters, of LENGTH `step_size` as MATLAB
    does: theta <- theta - eta * g / ||g||, g = dE/dtheta for E = sum of squared errors, over all
-   premise parameters of the model together. The step is taken on the MF module's free
-   (reparametrised, valid-by-construction) parameters, so widths stay positive;
+   premise parameters of the model together. With `premise_space="free"` (default) theta are
+   the MF module's unconstrained reparametrised values (softplus widths and break-point
+   increments: valid by construction). With "matlab" theta are MATLAB's own parameters
+   (a, b, c, ...), as in MATLAB's `anfis`, and a step that leaves the valid set is projected
+   back onto it (`MFType.project`: |width|, crossed break points meet at their mean), where
+   MATLAB stops with an invalid-parameter error. The two differ in direction and in what a
+   step length means: measured on Jang's sinc (16 gbellmf rules, 250 epochs), "free" reaches
+   a training RMSE of 0.0079 with an initial step of 0.2 and "matlab" at best 0.016 (initial
+   steps 0.01 to 2); on Mackey-Glass both give a checking RMSE of 0.00130;
 5. step-size rule (MATLAB's anfisCheckDecreaseSs / anfisCheckIncreaseSs): with e_k the training
    errors, if at least 4 epochs passed since the last decrease and the last five errors go
    up, down, up, down (e_{k-4} < e_{k-3} > e_{k-2} < e_{k-1} > e_k), eta *= `step_decrease`
@@ -75,7 +82,7 @@ from anfis_torch.lstsq import (
     scatter_solution,
     solve_normal_equations,
 )
-from anfis_torch.model import ANFIS, check_inputs, check_targets
+from anfis_torch.model import ANFIS, PremiseValues, check_inputs, check_targets
 
 __all__ = [
     "FoldBatch",
@@ -89,6 +96,9 @@ __all__ = [
 ]
 
 _log = logging.getLogger(__name__)
+
+PremiseSpace = Literal["matlab", "free"]
+PREMISE_SPACES: tuple[str, ...] = ("matlab", "free")
 
 
 @dataclass
@@ -241,6 +251,7 @@ def fit(
     ridge: float | Literal["auto"] | None = None,
     ridge_target: RidgeTarget = "zero",
     ridge_grid: Sequence[float] | None = None,
+    premise_space: PremiseSpace = "free",
 ) -> History:
     """Train `model` in place and return its history (see the module docstring).
 
@@ -273,6 +284,9 @@ def fit(
         ridge_grid: the candidate ridges of ridge="auto" (None: `DEFAULT_RIDGE_GRID`); the
             default ridge of the dtype is always added, so the choice is never worse on the
             checking data than the default ridge.
+        premise_space: where the hybrid premise step is taken: "matlab" (MATLAB's parameters,
+            projected back onto valid ones; MATLAB's anfis) or "free" (the unconstrained
+            reparametrised values). Unused by torch optimisers.
 
     Returns:
         The `History` of the run.
@@ -318,6 +332,7 @@ def fit(
         raise DataError(
             "X_check: ridge='auto' chooses the ridge on checking data; give X_check and y_check"
         )
+    _check_premise_space(premise_space)
 
     state = _RunState.start(epochs=epochs, method=method.lower(), step_size=step_size)
     state.rule = StepSizeRule(step_size, step_decrease, step_increase)
@@ -333,7 +348,7 @@ def fit(
     writer = _summary_writer(log_dir)
     x1_check = _with_ones(X_check) if X_check is not None and not is_hybrid else None
     epoch_fn = (
-        _HybridEpoch(model, X, y, ridge_opts, X_check, y_check)
+        _HybridEpoch(model, X, y, ridge_opts, X_check, y_check, premise_space)
         if is_hybrid
         else _OptimEpoch(model, X, y, optimizer, batch_size, gen)
     )
@@ -448,8 +463,10 @@ class _HybridEpoch:
         ridge: _RidgeOptions,
         X_check: Tensor | None = None,
         y_check: Tensor | None = None,
+        premise_space: PremiseSpace = "free",
     ) -> None:
         self.model = model
+        self.in_matlab_space = premise_space == "matlab"
         self.X = X
         self.y = y
         self.ridge = ridge
@@ -462,8 +479,8 @@ class _HybridEpoch:
         )
         self.ridge_used = ridge.value
         self.params = model.premise_parameters()
-        self.grads: tuple[Tensor, ...] | None = None
-        self.mf_params: Tensor | None = None
+        self.grads: tuple[Tensor | None, ...] | None = None
+        self.mf_params: PremiseValues | None = None
         self.check_degrees: Tensor | None = None
         # fixed for the run: [X, 1] of both data sets, and the consequents' shape
         self.x1 = _with_ones(X)
@@ -474,7 +491,10 @@ class _HybridEpoch:
 
     def evaluate(self) -> tuple[float, Any]:
         m = self.model
-        self.mf_params = m._stacked_mf_params()
+        if self.in_matlab_space:  # MATLAB's parameters themselves are the graph's leaves
+            self.mf_params, self.params = _premise_leaves(m)
+        else:
+            self.mf_params = m._stacked_mf_params()
         mu = m._degrees_of(self.X, self.mf_params)  # the one graph the premise gradient needs
         self.check_degrees = None
         # without `grid_output`, the output needs (w, wbar) of the graph: formed once, and the
@@ -525,8 +545,7 @@ class _HybridEpoch:
         """MF degrees of the checking data under this epoch's premises (computed once)."""
         if self.check_degrees is None:
             with torch.no_grad():
-                params = None if self.mf_params is None else self.mf_params.detach()
-                self.check_degrees = self.model._degrees_of(self.X_check, params)
+                self.check_degrees = self.model._degrees_of(self.X_check, self.mf_params)
         return self.check_degrees
 
     def check_output(self, X_check: Tensor) -> Tensor:
@@ -537,8 +556,7 @@ class _HybridEpoch:
                 return m._output_of(
                     self._check_degrees(), X_check, m.effective_consequents(), self.x1_check
                 )
-            params = None if self.mf_params is None else self.mf_params.detach()
-            mu = m._degrees_of(X_check, params)
+            mu = m._degrees_of(X_check, self.mf_params)
             return m._output_of(mu, X_check, m.effective_consequents())
 
     def step(self, step_size: float) -> None:
@@ -553,6 +571,23 @@ class _HybridEpoch:
             return
         with torch.no_grad():
             torch._foreach_add_(params, grads, alpha=-step_size / norm)
+        if self.in_matlab_space:
+            self.model._set_premise_values(self.mf_params, project=True)  # type: ignore[arg-type]
+
+
+def _premise_leaves(model: ANFIS) -> tuple[PremiseValues, list[Tensor]]:
+    """The model's MATLAB MF parameters as new autograd leaves, and the leaves in a list."""
+    with torch.no_grad():
+        values = model._premise_values()
+    leaves = [v.requires_grad_() for v in _leaves_of(values)]
+    return values, leaves
+
+
+def _check_premise_space(premise_space: str) -> None:
+    if premise_space not in PREMISE_SPACES:
+        raise AnfisError(
+            f"premise_space: must be one of {', '.join(PREMISE_SPACES)}, got {premise_space!r}"
+        )
 
 
 def _with_ones(X: Tensor) -> Tensor:
@@ -807,6 +842,7 @@ def fit_batched(
     ridge: float | Literal["auto"] | None = None,
     ridge_target: RidgeTarget = "zero",
     ridge_grid: Sequence[float] | None = None,
+    premise_space: PremiseSpace = "free",
 ) -> list[History]:
     """Train a batch of B models of one structure at once, as one tensor program.
 
@@ -844,6 +880,7 @@ def fit_batched(
             X_check, y_check; padded checking samples, weight 0, take no part).
         ridge_target: "zero" or "pooled" (see `fit`).
         ridge_grid: the candidate ridges of ridge="auto" (see `fit`).
+        premise_space: "matlab" or "free" (see `fit`).
 
     Returns:
         One `History` per model.
@@ -889,6 +926,7 @@ def fit_batched(
         raise DataError(
             "X_check: ridge='auto' chooses the ridge on checking data; give X_check and y_check"
         )
+    _check_premise_space(premise_space)
     pool = pooling_matrix(model.consequent_mask, cons.dtype) if ridge_opts.is_pooled else None
     check_data = (X_check, y_check, wc) if has_check and ridge_opts.grid is not None else None
 
@@ -943,8 +981,8 @@ def fit_batched(
             if not any(active):
                 break
             if is_hybrid:
-                sse, grads, ridges = _batched_hybrid_evaluate(
-                    model, X, y, w, ridge_opts, premise, pool, check_data
+                sse, grads, ridges, values = _batched_hybrid_evaluate(
+                    model, X, y, w, ridge_opts, premise_space, pool, check_data
                 )
                 ridge_l = ridges.tolist() if ridges is not None else [ridge_opts.value] * B
             else:
@@ -1004,7 +1042,12 @@ def fit_batched(
             if not any(active):
                 break
             if is_hybrid:
-                _batched_normalised_step(premise, grads, torch.tensor(steps, dtype=cons.dtype))
+                steps_t = torch.tensor(steps, dtype=cons.dtype)
+                if values is None:
+                    _batched_normalised_step(premise, grads, steps_t)
+                else:
+                    _batched_normalised_step(_leaves_of(values), grads, steps_t)
+                    model._set_premise_values(values, project=True)
                 for b in range(B):
                     if active[b]:
                         rules[b].update(histories[b].train_rmse, len(histories[b].train_rmse) - 1)
@@ -1084,24 +1127,32 @@ def _batched_hybrid_evaluate(
     y: Tensor,
     w: Tensor,
     ridge: _RidgeOptions,
-    premise: list[nn.Parameter],
+    premise_space: PremiseSpace,
     pool: Tensor | None,
     check_data: tuple[Tensor, Tensor, Tensor] | None,
-) -> tuple[Tensor, tuple[Tensor, ...], Tensor | None]:
-    """Least squares per model, then per-model SSE (B,), premise gradients and chosen ridges.
+) -> tuple[Tensor, tuple[Tensor | None, ...], Tensor | None, PremiseValues | None]:
+    """Least squares per model; per-model SSE (B,), premise gradients, ridges, MATLAB values.
 
     The chosen ridges (B,) come with ridge="auto" (`check_data` = (X_check, y_check, weights));
-    otherwise None.
+    otherwise None. With `premise_space="matlab"` the gradients are those of the returned
+    MATLAB parameter leaves (`_premise_leaves`); with "free" those of the module parameters,
+    and the values are None.
     """
     m = model
-    params = m._stacked_mf_params()
+    values: PremiseValues | None = None
+    if premise_space == "matlab":
+        values, premise = _premise_leaves(m)
+        params: PremiseValues | None = values
+    else:
+        premise = m.premise_parameters()
+        params = m._stacked_mf_params()
     mu = m._degrees_of(X, params)
     chosen = None
     with torch.no_grad():
         gram, rhs = _consequent_normal_equations(m, mu.detach(), X, y, w)
         if check_data is not None and ridge.grid is not None:
             Xc, yc, wc = check_data
-            mu_c = m._degrees_of(Xc, None if params is None else params.detach())
+            mu_c = m._degrees_of(Xc, params)
             A_c = m.design_matrix(Xc, m._normalized_firing(mu_c))
             choice = choose_ridge(gram, rhs, A_c, yc, ridge.grid, pool=pool, check_weight=wc)
             theta, chosen = choice.theta, choice.ridge.cpu()
@@ -1111,11 +1162,18 @@ def _batched_hybrid_evaluate(
     out = m._output_of(mu, X, m.effective_consequents().detach())
     sse = ((out - y).square() * w).sum(dim=-1)
     grads = torch.autograd.grad(sse.sum(), premise, allow_unused=True) if premise else ()
-    return sse.detach(), grads, chosen
+    return sse.detach(), grads, chosen, values
+
+
+def _leaves_of(values: PremiseValues) -> list[Tensor]:
+    """The tensors of `values` in `_premise_leaves` order."""
+    if isinstance(values, Tensor):
+        return [values]
+    return [v for groups in values for v in groups.values()]
 
 
 def _batched_normalised_step(
-    params: list[nn.Parameter], grads: tuple[Tensor | None, ...], steps: Tensor
+    params: Sequence[Tensor], grads: tuple[Tensor | None, ...], steps: Tensor
 ) -> None:
     """p_b -= step_b * g_b / ||g_b|| with one norm per model over all its premise parameters."""
     pairs = [(p, g) for p, g in zip(params, grads, strict=True) if g is not None]

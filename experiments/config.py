@@ -73,6 +73,13 @@ class RidgeTarget(_Choice):
     pooled = "pooled"  # toward one linear model shared by all rules
 
 
+class PremiseSpace(_Choice):
+    """Where the hybrid premise step is taken (`anfis_torch.fit`'s premise_space)."""
+
+    free = "free"  # the unconstrained reparametrised values (valid by construction)
+    matlab = "matlab"  # MATLAB's own parameters, projected back onto valid ones (MATLAB anfis)
+
+
 class ConsequentOrder(_Choice):
     """Order of the Takagi-Sugeno consequents."""
 
@@ -210,6 +217,7 @@ class TrainerConfig:
             "auto": chosen at every epoch from a grid by the checking RMSE (hybrid, needs
             check_fraction > 0).
         ridge_target: what the ridge shrinks the consequents toward.
+        premise_space: where the hybrid premise step is taken ("matlab": MATLAB's parameters).
     """
 
     method: str = "hybrid"
@@ -222,6 +230,7 @@ class TrainerConfig:
     threads: int = 1
     ridge: Any = None  # float | "auto" | None (OmegaConf takes no Literal in a union)
     ridge_target: RidgeTarget = RidgeTarget.zero
+    premise_space: PremiseSpace = PremiseSpace.free
 
 
 @dataclass

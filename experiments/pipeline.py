@@ -404,6 +404,7 @@ def train_anfis(
         error_goal=t.error_goal,
         ridge=t.ridge,
         ridge_target=t.ridge_target.value,
+        premise_space=t.premise_space.value,
         seed=t.seed,
         log_dir=None if log_dir is None else str(log_dir),
         progress=cfg.outputs.progress,

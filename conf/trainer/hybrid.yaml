@@ -16,3 +16,6 @@ threads: 1
 ridge: auto
 # what the ridge shrinks toward: zero, or pooled (one linear model shared by all rules)
 ridge_target: pooled
+# where the premise gradient step is taken: free (the unconstrained reparametrised values) or
+# matlab (MATLAB's own MF parameters, projected back onto valid ones; see anfis_torch.train)
+premise_space: free

@@ -7,6 +7,7 @@ import math
 import random
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -400,6 +401,34 @@ def test_reparam_round_trip_and_any_free_vector_is_valid(name: str) -> None:
     torch.testing.assert_close(back, want, rtol=0, atol=1e-12)
     free = 5 * torch.randn(200, t.n_params, generator=torch.Generator().manual_seed(5), dtype=F64)
     t.validate(t.from_free(free), where="from_free")
+
+
+@pytest.mark.parametrize("name", TYPES)
+def test_projection_keeps_valid_params_and_makes_any_vector_valid(name: str) -> None:
+    t = MF_TYPES[name]
+    rng = random.Random(12)
+    valid = torch.tensor([random_params(name, rng) for _ in range(20)], dtype=F64)
+    want = t.canonical(valid)
+    for i, role in enumerate(t.roles):
+        if role is ParamRole.WIDTH:
+            want[:, i] = want[:, i].abs()
+    torch.testing.assert_close(t.project(valid), want, rtol=0, atol=0)
+    anything = 5 * torch.randn(300, t.n_params, generator=torch.Generator().manual_seed(6))
+    t.validate(t.project(anything.to(F64)), where="project")
+
+
+def test_projection_of_break_points_is_isotonic_regression() -> None:
+    from sklearn.isotonic import isotonic_regression
+
+    gen = torch.Generator().manual_seed(7)
+    for name in ("trimf", "trapmf"):
+        v = 3 * torch.randn(200, MF_TYPES[name].n_params, generator=gen, dtype=F64)
+        got = MF_TYPES[name].project(v)
+        want = torch.from_numpy(np.stack([isotonic_regression(row.numpy()) for row in v]))
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
+    # a crossed trimf peak and foot meet at their mean; the other break point stays
+    got = MF_TYPES["trimf"].project(torch.tensor([0.0, 2.0, 1.0], dtype=F64))
+    assert got.tolist() == [0.0, 1.5, 1.5]
 
 
 # --- initialisation ----------------------------------------------------------------------------

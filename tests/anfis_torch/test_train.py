@@ -85,6 +85,70 @@ def test_hybrid_gradient_step_has_the_length_of_the_step_size():
     assert float((after - before).norm()) == pytest.approx(0.05, rel=1e-9)
 
 
+def _sse_of_matlab_params(model: ANFIS, X, y, flat: list[float]) -> float:
+    """SSE of `model` with its MF parameters replaced by `flat` (MATLAB order, input by input)."""
+    mfs, at = [], 0
+    for module in model.mfs:
+        row = []
+        for mf_type, params in module.params():
+            row.append((mf_type, flat[at : at + len(params)]))
+            at += len(params)
+        mfs.append(row)
+    other = ANFIS(mfs, consequents=model.consequents.detach().clone())
+    with torch.no_grad():
+        return float((other(X) - y).square().sum())
+
+
+@pytest.mark.parametrize("mf_type", ["gbellmf", "trimf"])
+def test_matlab_space_step_is_minus_step_size_times_the_normalised_raw_gradient(mf_type, tmp_path):
+    # MATLAB's anfis: a <- a - eta * dE/da / ||dE/da|| on the MF parameters themselves, with the
+    # consequents of this epoch's least squares; the gradient here is by central differences
+    X, y = _toy()
+    # unequal MF counts (the per-input path); break points off the data (a kink at a sample
+    # would make the central difference one-sided there)
+    model = ANFIS.from_data(1.05 * X, n_mfs=[2, 3], mf_type=mf_type, y=y)
+    raw0 = [v for m in model.mfs for _, p in m.params() for v in p]
+    # one epoch (least squares, then one premise step): the checkpoint holds the stepped model,
+    # `model` epoch 0's parameters and least-squares consequents (its best epoch)
+    path = tmp_path / "run.pt"
+    fit(model, X, y, epochs=1, step_size=0.01, premise_space="matlab", checkpoint_path=path,
+        progress=False)  # fmt: skip
+    stepped = ANFIS.from_data(1.05 * X, n_mfs=[2, 3], mf_type=mf_type, y=y)
+    stepped.load_state_dict(torch.load(path, weights_only=False)["model"])
+    h = 1e-6
+    grad = []
+    for i in range(len(raw0)):
+        up, down = list(raw0), list(raw0)
+        up[i] += h
+        down[i] -= h
+        sse_up = _sse_of_matlab_params(model, X, y, up)
+        grad.append((sse_up - _sse_of_matlab_params(model, X, y, down)) / (2 * h))
+    g = torch.tensor(grad, dtype=torch.float64)
+    want = torch.tensor(raw0, dtype=torch.float64) - 0.01 * g / g.norm()
+    got = torch.tensor(
+        [v for m in stepped.mfs for _, p in m.params() for v in p], dtype=torch.float64
+    )
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-7)
+
+
+def test_matlab_space_training_projects_steps_back_onto_valid_parameters():
+    # large steps on trimf break points cross them; the projection keeps every MF valid
+    X, y = _toy()
+    model = ANFIS.from_data(X, n_mfs=3, mf_type="trimf", y=y)
+    h = fit(model, X, y, epochs=30, step_size=0.5, premise_space="matlab", progress=False)
+    assert all(math.isfinite(e) for e in h.train_rmse)
+    for module in model.mfs:
+        for mf_type, params in module.params():
+            assert list(params) == sorted(params), (mf_type, params)
+    assert h.best_train_rmse < h.train_rmse[0]
+
+
+def test_unknown_premise_space_is_refused_naming_the_argument():
+    X, y = _toy()
+    with pytest.raises(AnfisError, match="premise_space"):
+        fit(ANFIS.from_data(X, n_mfs=2), X, y, epochs=1, premise_space="raw", progress=False)
+
+
 @pytest.fixture
 def one_thread():
     before = torch.get_num_threads()
@@ -266,8 +330,10 @@ def test_kfold_indices_partition_the_samples():
         kfold_indices(5, 6)
 
 
-@pytest.mark.parametrize("method", ["hybrid", "adam"])
-def test_batched_training_equals_training_each_fold_alone(method):
+@pytest.mark.parametrize(
+    ("method", "premise_space"), [("hybrid", "free"), ("hybrid", "matlab"), ("adam", "free")]
+)
+def test_batched_training_equals_training_each_fold_alone(method, premise_space):
     X, y = _toy(57)
     folds = kfold_indices(57, 3, seed=0)  # unequal sizes: 19, 19, 19 -> train 38 each
     folds = [(tr[: 30 + 3 * b], te) for b, (tr, te) in enumerate(folds)]  # make sizes differ
@@ -288,6 +354,7 @@ def test_batched_training_equals_training_each_fold_alone(method):
         check_weight=batch.check_weight,
         step_size=0.05,
         progress=False,
+        premise_space=premise_space,
     )
     for b, (tr, te) in enumerate(folds):
         h = fit(
@@ -300,6 +367,7 @@ def test_batched_training_equals_training_each_fold_alone(method):
             y_check=y[te],
             step_size=0.05,
             progress=False,
+            premise_space=premise_space,
         )
         assert hs[b].train_rmse == pytest.approx(h.train_rmse, rel=1e-7)
         assert hs[b].check_rmse == pytest.approx(h.check_rmse, rel=1e-7)
@@ -499,6 +567,8 @@ def test_sklearn_estimator_passes_the_ridge_options_through():
     assert len(est.history_.ridge) == 2 and est.history_.ridge[0] > 1e-6
     with pytest.raises(DataError, match="X_check"):
         ANFISRegressor(n_mfs=2, epochs=1, ridge="auto").fit(X, y)
+    with pytest.raises(AnfisError, match="premise_space"):
+        ANFISRegressor(n_mfs=2, epochs=1, premise_space="raw").fit(X, y)
 
 
 @pytest.mark.parametrize("batched", [False, True])
