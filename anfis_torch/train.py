@@ -1101,9 +1101,30 @@ def _consequent_normal_equations(
 
     `x1` is the precomputed [X, 1] and `wbar` the normalised firing strengths of `degrees` when
     the caller has them, or None.
+
+    A model batch on the CPU is solved model by model: the systems share no work, and one
+    model's working set stays in the caches where the batch's does not (measured on 10 folds of
+    8,820 rows x 64 rules: 122 ms one by one against 161 ms as one batched program).
     """
     n, p = X.shape[-2], model.n_consequent_params
-    if model._has_grid_gram and n * p * p >= _GRID_GRAM_MIN_WORK:
+    uses_grid_gram = model._has_grid_gram and n * p * p >= _GRID_GRAM_MIN_WORK
+    if X.ndim == 3 and X.device.type == "cpu" and X.shape[0] > 1:
+        if wbar is None and not uses_grid_gram:  # for the whole batch (per-model rule weights)
+            wbar = model._normalized_firing(degrees)
+        parts = [
+            _consequent_normal_equations(
+                model,
+                degrees[b],
+                X[b],
+                y[b],
+                None if weight is None else weight[b],
+                None if x1 is None else x1[b],
+                None if wbar is None else wbar[b],
+            )
+            for b in range(X.shape[0])
+        ]
+        return torch.stack([g for g, _ in parts]), torch.stack([r for _, r in parts])
+    if uses_grid_gram:
         return grid_normal_equations(
             model._normalized_degrees(degrees),
             X,

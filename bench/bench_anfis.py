@@ -10,7 +10,10 @@ also used by the tests (tests/anfis_torch/test_train.py).
 Settings: MATLAB defaults (genfis1 init, initial step 0.01, rates 0.9 / 1.1) except where a row
 says otherwise. Sinc is shown with the MATLAB default step 0.01 (which stays on a plateau near
 RMSE 0.04 for 250 epochs) and with an initial step of 0.2, the row the accuracy target and the
-test refer to. `BENCH_THREADS` overrides the thread count.
+test refer to. Rows marked "mat" take the premise step on MATLAB's own MF parameters
+(`premise_space="matlab"`, as MATLAB's anfis); the others on the library's reparametrised values
+(the default). The ten folds run batched and, as the baseline of the same run, one by one.
+`BENCH_THREADS` overrides the thread count.
 """
 
 from __future__ import annotations
@@ -309,12 +312,16 @@ def main() -> int:
         progress=False,
     )
 
-    for step in (0.01, 0.2):
+    for step, space in ((0.01, "free"), (0.2, "free"), (0.2, "matlab"), (1.0, "matlab")):
         model = ANFIS.from_data(X, n_mfs=4, mf_type="gbellmf", y=y)
-        h, t = _timed(lambda m=model, s=step: fit(m, X, y, epochs=250, step_size=s, progress=False))
+        h, t = _timed(
+            lambda m=model, s=step, p=space: fit(
+                m, X, y, epochs=250, step_size=s, progress=False, premise_space=p
+            )
+        )
         show(
             "sinc 16 rules",
-            f"hybrid ss={step}",
+            f"hybrid ss={step}" + (" mat" if space == "matlab" else ""),
             250,
             "train_rmse",
             h.best_train_rmse,
@@ -324,17 +331,17 @@ def main() -> int:
             0.3,
         )
 
-    for dt in (0.1, 0.01):
+    for dt, space in ((0.1, "free"), (0.1, "matlab"), (0.01, "free")):
         Xtr, ytr, Xc, yc = mackey_glass_data(dt=dt)
         model = ANFIS.from_data(Xtr, n_mfs=2, mf_type="gbellmf", y=ytr)
         h, t = _timed(
-            lambda m=model, a=Xtr, b=ytr, c=Xc, d=yc: fit(
-                m, a, b, epochs=500, X_check=c, y_check=d, progress=False
+            lambda m=model, a=Xtr, b=ytr, c=Xc, d=yc, p=space: fit(
+                m, a, b, epochs=500, X_check=c, y_check=d, progress=False, premise_space=p
             )
         )
         show(
             f"mackey-glass RK4 dt={dt}",
-            "hybrid ss=0.01",
+            "hybrid ss=0.01" + (" mat" if space == "matlab" else ""),
             500,
             "check_rmse",
             h.best_check_rmse,
@@ -345,7 +352,8 @@ def main() -> int:
         )
         reached = next((e for e, v in enumerate(h.check_rmse) if v <= 0.0015), None)
         notes.append(
-            f"Mackey-Glass dt={dt}: NDEI {h.best_check_rmse / float(yc.std()):.4f} (Jang 0.007);"
+            f"Mackey-Glass dt={dt} premise_space={space}: "
+            f"NDEI {h.best_check_rmse / float(yc.std()):.4f} (Jang 0.007);"
             f" checking RMSE first <= 0.0015 at epoch {reached} of 500"
             + (f" (~{_CPU[-1] * (reached + 1) / 500:.2f} s CPU)" if reached is not None else "")
         )
@@ -411,6 +419,33 @@ def main() -> int:
         "~0.010",
         t,
         0.040 * b_epochs * 10,
+    )
+    cpu_batched = _CPU[-1]
+    # the baseline of the same run: the ten folds trained one after the other by `fit`
+    singles = [ANFIS.from_data(Xp[tr], n_mfs=4, mf_type="gaussmf", y=yp[tr]) for tr, _ in folds]
+    hs1, t = _timed(
+        lambda: [
+            fit(
+                m, Xp[tr], yp[tr], epochs=b_epochs, X_check=Xp[te], y_check=yp[te], progress=False
+            )  # fmt: skip
+            for m, (tr, te) in zip(singles, folds, strict=True)
+        ]
+    )
+    show(
+        "paper 10 folds one by one",
+        "hybrid fit x10",
+        b_epochs,
+        "cv_rmse",
+        sum(h.best_check_rmse for h in hs1) / len(hs1),
+        "-",
+        "~0.010",
+        t,
+        0.040 * b_epochs * 10,
+    )
+    notes.append(
+        f"10 folds: batched / one by one = {cpu_batched / _CPU[-1]:.2f} in CPU time (each fold "
+        "has its own premises, so its own Gram and backward pass: on CPU the work is the sum of "
+        "ten models, and batching saves only per-operation overhead)"
     )
 
     # The 10 fold least-squares solves for ONE set of premises (the initial model on all data):
