@@ -80,6 +80,13 @@ class PremiseSpace(_Choice):
     matlab = "matlab"  # MATLAB's own parameters, projected back onto valid ones (MATLAB anfis)
 
 
+class WindowAlign(_Choice):
+    """Where the running scale window of v_vo_scaled lies (`vo.signals.tacho_scaled_vo`)."""
+
+    centred = "centred"  # offline: half the window ahead of the step (the default)
+    trailing = "trailing"  # causal: only past steps, what a car fusing online knows
+
+
 class ConsequentOrder(_Choice):
     """Order of the Takagi-Sugeno consequents."""
 
@@ -160,6 +167,7 @@ class SignalsConfig:
             and without it omega_vo jumps by up to pi at every stop. 0 disables it.
         scale_window_s: window of the running tachometer / VO distance ratio that turns v_vo
             into the metric `v_vo_scaled` (vo.signals.tacho_scaled_vo), seconds.
+        scale_window_align: "centred" (offline) or "trailing" (causal) window.
     """
 
     magnets: int = 8
@@ -168,6 +176,7 @@ class SignalsConfig:
     seed: int = 0
     min_step_fraction: float = 0.05
     scale_window_s: float = 10.0
+    scale_window_align: WindowAlign = WindowAlign.centred
 
 
 @dataclass

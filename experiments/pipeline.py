@@ -321,6 +321,7 @@ def prepare_drive(
             vo_is_valid=traj.is_valid,
             min_step=min_step,
             scale_window_steps=max(1, int(round(signals_cfg.scale_window_s / frame_period_s))),
+            scale_window_align=signals_cfg.scale_window_align.value,
         )
         signals = dataclasses.replace(signals, v_gt=ref_v[reference.value])
     log.info(

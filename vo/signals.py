@@ -4,7 +4,8 @@ Symbols (one spelling each): v_O -> ``v_vo`` (VO units), omega_O -> ``omega_vo``
 v_T -> ``v_tacho`` (m), v_G -> ``v_gt`` (m, ground truth), v_F -> ``v_fused`` (m).
 
 Beyond the paper: ``v_vo_scaled`` (m) is v_O in metres through a running scale, the ratio of
-tachometer to VO distance over a centred window (:func:`tacho_scaled_vo`). A monocular scale
+tachometer to VO distance over a running window (:func:`tacho_scaled_vo`: centred for offline
+evaluation, or trailing, which uses only past steps, for a car that fuses online). A monocular scale
 that drifts along the drive then no longer shifts the ANFIS input between the training part and
 the test route; the per-step shape still comes from the VO.
 
@@ -35,6 +36,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -56,6 +58,8 @@ __all__ = [
     "load_signals",
     "save_signals",
     "SIGNAL_UNITS",
+    "WINDOW_ALIGNS",
+    "WindowAlign",
     "speed_steps",
     "tacho_scaled_vo",
     "training_table",
@@ -64,6 +68,8 @@ __all__ = [
     "write_training_table",
 ]
 
+WindowAlign = Literal["centred", "trailing"]
+WINDOW_ALIGNS: tuple[str, ...] = ("centred", "trailing")
 INPUT_NAMES = ("omega_vo", "v_vo", "v_tacho")
 """ANFIS input columns, in the paper's order (Figure 10)."""
 
@@ -269,11 +275,14 @@ def tacho_scaled_vo(
     window_steps: int,
     *,
     is_valid: np.ndarray | None = None,
+    align: WindowAlign = "centred",
 ) -> np.ndarray:
-    """v_O in metres: each step times the tachometer / VO distance ratio of a centred window.
+    """v_O in metres: each step times the tachometer / VO distance ratio of a running window.
 
     The ratio of step k is ``sum v_tacho / sum v_vo`` over the valid steps ``k - h .. k + h``
-    (``h = window_steps // 2``, clipped at the ends). The tachometer's pulse quantisation
+    (``h = window_steps // 2``, clipped at the ends) for ``align="centred"`` (offline: it looks
+    ``h`` steps ahead), or over ``k - window_steps + 1 .. k`` for ``align="trailing"`` (causal:
+    what a car fusing online knows at step k). The tachometer's pulse quantisation
     averages out over the window (about 1 pulse in ``window distance / pulse length``), while a
     VO scale that drifts slower than the window is followed. Windows without VO motion take the
     ratio of the nearest window that has some.
@@ -283,12 +292,13 @@ def tacho_scaled_vo(
         v_tacho_m: (K,) tachometer translation, metres.
         window_steps: Window length in steps (>= 1).
         is_valid: (K,) bool, steps whose VO translation is a measurement (default all).
+        align: "centred" or "trailing" window.
 
     Returns:
         (K,) metres.
 
     Raises:
-        ValueError: On mismatched shapes or a window < 1.
+        ValueError: On mismatched shapes, a window < 1 or an unknown ``align``.
     """
     vo = np.asarray(v_vo, dtype=np.float64)
     vt = np.asarray(v_tacho_m, dtype=np.float64)
@@ -300,11 +310,16 @@ def tacho_scaled_vo(
         )
     if int(window_steps) != window_steps or window_steps < 1:
         raise ValueError(f"window_steps must be a positive integer, got {window_steps}")
+    if align not in WINDOW_ALIGNS:
+        raise ValueError(f"align must be one of {', '.join(WINDOW_ALIGNS)}, got {align!r}")
     if vo.size == 0:
         return vo.copy()
-    half = int(window_steps) // 2
     k = np.arange(vo.shape[0])
-    lo, hi = np.clip(k - half, 0, vo.shape[0]), np.clip(k + half + 1, 0, vo.shape[0])
+    if align == "centred":
+        half = int(window_steps) // 2
+        lo, hi = np.clip(k - half, 0, vo.shape[0]), np.clip(k + half + 1, 0, vo.shape[0])
+    else:
+        lo, hi = np.clip(k - int(window_steps) + 1, 0, vo.shape[0]), k + 1
 
     def window_sum(x: np.ndarray) -> np.ndarray:
         c = np.concatenate([[0.0], np.cumsum(np.where(ok, x, 0.0))])
@@ -394,6 +409,7 @@ def compute_signals(
     vo_is_valid: np.ndarray | None = None,
     min_step: float = 0.0,
     scale_window_steps: int | None = None,
+    scale_window_align: WindowAlign = "centred",
 ) -> Signals:
     """Build the per-step signals of a drive from VO positions, wheel readings and ground truth.
 
@@ -410,6 +426,7 @@ def compute_signals(
         min_step: See :func:`vo_steps`.
         scale_window_steps: Also compute ``v_vo_scaled`` over windows of this many steps
             (:func:`tacho_scaled_vo`); None: not computed.
+        scale_window_align: "centred" (offline) or "trailing" (causal) window.
 
     Returns:
         The signals.
@@ -445,7 +462,9 @@ def compute_signals(
         v_gt = ground_truth_steps(t, gt_times_s, gt_xz_m)
     v_vo_scaled = None
     if scale_window_steps is not None:
-        v_vo_scaled = tacho_scaled_vo(v_vo, v_tacho, scale_window_steps, is_valid=step_valid)
+        v_vo_scaled = tacho_scaled_vo(
+            v_vo, v_tacho, scale_window_steps, is_valid=step_valid, align=scale_window_align
+        )
     return Signals(
         times_s=t,
         omega_vo=omega_vo,

@@ -247,6 +247,26 @@ def test_tacho_scaled_vo_follows_a_drifting_scale_and_averages_the_pulses():
     assert np.abs(v_tacho / v_true - 1.0).max() > 0.5  # the per-step pulses are far coarser
 
 
+def test_trailing_scale_window_is_causal_and_follows_the_drift_with_a_lag():
+    k = np.arange(3000)
+    v_true = 0.3 + 0.1 * np.sin(k / 200.0)
+    vo_scale = 0.5 * (1.0 + 0.1 * k / k[-1])
+    v_vo = v_true * vo_scale
+    pulses = np.floor(np.cumsum(v_true) / 0.248)
+    v_tacho = np.diff(np.concatenate([[0.0], pulses])) * 0.248
+    trailing = tacho_scaled_vo(v_vo, v_tacho, 151, align="trailing")
+    # step k sees only steps <= k: changing the future leaves the past unchanged
+    future = v_tacho.copy()
+    future[2000:] *= 3.0
+    changed = tacho_scaled_vo(v_vo, future, 151, align="trailing")
+    np.testing.assert_array_equal(changed[:2000], trailing[:2000])
+    assert not np.allclose(tacho_scaled_vo(v_vo, future, 151)[1900:2000], trailing[1900:2000])
+    # past the first window it still follows the 10 % drift within 1 %
+    np.testing.assert_allclose(trailing[200:], v_true[200:], rtol=0.01)
+    with pytest.raises(ValueError, match="align"):
+        tacho_scaled_vo(v_vo, v_tacho, 151, align="ahead")
+
+
 def test_tacho_scaled_vo_skips_invalid_steps_and_carries_the_ratio_over_stops():
     v_vo = np.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])
     v_tacho = 2.0 * v_vo
