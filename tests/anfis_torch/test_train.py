@@ -377,6 +377,28 @@ def test_batched_training_equals_training_each_fold_alone(method, premise_space)
         torch.testing.assert_close(got, singles[b](X[te]), rtol=1e-7, atol=1e-9)
 
 
+def test_batched_matlab_space_training_of_mixed_mf_types_equals_each_model_alone():
+    # mixed types per input: the per-input (type-group) parameter path, with a model batch
+    X, y = _toy(90)
+    mfs = [
+        [("gaussmf", [0.4, -1.0]), ("trimf", [-1.0, 0.0, 1.0]), ("gbellmf", [0.5, 2.0, 1.0])],
+        [("trapmf", [-1.4, -1.0, -0.2, 0.2]), ("pimf", [-0.4, 0.2, 0.6, 1.4])],
+    ]
+    folds = kfold_indices(90, 3, seed=0)
+    batch = pack_folds(X, y, folds)
+    singles = [ANFIS(mfs) for _ in folds]
+    stacked = ANFIS.stack(singles)
+    common = dict(epochs=8, step_size=0.05, progress=False, premise_space="matlab")
+    hs = fit_batched(stacked, batch.X, batch.y, X_check=batch.X_check, y_check=batch.y_check,
+                     weight=batch.weight, check_weight=batch.check_weight, **common)  # fmt: skip
+    for b, (tr, te) in enumerate(folds):
+        h = fit(singles[b], X[tr], y[tr], X_check=X[te], y_check=y[te], **common)
+        assert hs[b].train_rmse == pytest.approx(h.train_rmse, rel=1e-9)
+        for got, want in zip(stacked.select(b).mfs, singles[b].mfs, strict=True):
+            for (t_got, p_got), (t_want, p_want) in zip(got.params(), want.params(), strict=True):
+                assert t_got == t_want and p_got == pytest.approx(p_want, rel=1e-9, abs=1e-12)
+
+
 def test_fit_batched_refuses_an_unbatched_model():
     X, y = _toy()
     with pytest.raises(DataError, match="batched"):
