@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
@@ -102,11 +103,22 @@ class OpenCVOptions:
         min_parallax_deg: smallest ray angle of a point triangulated at a keyframe; a candidate
             below it stays a candidate and is tried again, against its birth keyframe, at the
             next keyframe (a wider baseline gives better-conditioned depths, so less scale drift).
+        wide_parallax_deg: candidates whose rays meet at this angle or more are triangulated at
+            every keyframe ...
+        thin_map_tracks: ... narrower ones (down to `min_parallax_deg`) only while fewer map
+            points than this are tracked, the widest first.
         max_reprojection_px: largest reprojection error of a triangulated point.
         ba_window: keyframes in the local bundle adjustment.
         ba_fixed: oldest keyframes of the window held fixed (2 holds gauge and scale).
         ba_iterations: Levenberg-Marquardt iterations of one bundle adjustment.
         ba_huber_px: Huber loss scale of the bundle adjustment.
+        map_search: at each keyframe, find the untracked map points of the bundle-adjustment
+            window again: project them with the keyframe pose and match the ORB descriptor stored
+            at their creation against the FAST corners within `map_search_radius_px` (Hamming
+            distance, ratio test); a match becomes a track of that map point again.
+        map_search_radius_px: search radius around the projection, pixels.
+        map_search_max_hamming: largest Hamming distance (of 256 bits) of a match.
+        map_search_ratio: the best match must beat the second best by this ratio.
         min_texture_std: a frame whose gray-level standard deviation is below this is blank.
         duplicate_max_diff: a frame whose mean absolute difference to the previous good frame is
             below this (gray levels) is a duplicate.
@@ -139,11 +151,17 @@ class OpenCVOptions:
     keyframe_parallax_px: float = 40.0
     keyframe_max_gap: int = 8
     min_parallax_deg: float = 3.0
+    wide_parallax_deg: float = 3.0
+    thin_map_tracks: int = 0
     max_reprojection_px: float = 2.0
     ba_window: int = 8
     ba_fixed: int = 2
     ba_iterations: int = 3
     ba_huber_px: float = 1.0
+    map_search: bool = False
+    map_search_radius_px: float = 8.0
+    map_search_max_hamming: int = 64
+    map_search_ratio: float = 0.8
     min_texture_std: float = 4.0
     duplicate_max_diff: float = 0.5
     num_threads: int = 1
@@ -174,16 +192,24 @@ class OpenCVOptions:
             "max_reprojection_px",
             "ba_iterations",
             "ba_huber_px",
+            "map_search_radius_px",
+            "map_search_max_hamming",
+            "map_search_ratio",
             "num_threads",
         ]
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"OpenCVOptions.{name}: must be > 0, got {getattr(self, name)}")
-        for name in ("init_min_parallax_deg", "min_parallax_deg"):
+        for name in ("init_min_parallax_deg", "min_parallax_deg", "wide_parallax_deg"):
             if not 0.0 <= getattr(self, name) < 90.0:
                 raise ValueError(
                     f"OpenCVOptions.{name}: must be in [0, 90) degrees, got {getattr(self, name)}"
                 )
+        if self.wide_parallax_deg < self.min_parallax_deg:
+            raise ValueError(
+                "OpenCVOptions.wide_parallax_deg: must be >= min_parallax_deg, got "
+                f"{self.wide_parallax_deg} < {self.min_parallax_deg}"
+            )
         if self.min_pnp_inliers < 6:
             raise ValueError("OpenCVOptions.min_pnp_inliers: PnP needs at least 6 inliers")
         if self.ba_fixed < 2 or self.ba_window <= self.ba_fixed:
@@ -229,11 +255,15 @@ def _triangulate(
     uv2: np.ndarray,
     min_parallax_deg: float,
     max_reprojection_px: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Triangulate matches between two world-to-camera poses; returns points (M, 3) and a mask.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Triangulate matches between two world-to-camera poses.
 
     A point is kept when it lies in front of both cameras, its two viewing rays meet at more than
     `min_parallax_deg`, and it reprojects within `max_reprojection_px` in both views.
+
+    Returns:
+        points (M, 3), the keep mask (M,) and the cosine of the angle between the two rays at
+        each point (M,).
     """
     (R1, t1), (R2, t2) = pose1, pose2
     P1 = K @ np.hstack([R1, t1[:, None]])
@@ -254,7 +284,34 @@ def _triangulate(
     e2 = np.linalg.norm(p2 - uv2, axis=1)
     ok &= (z1 > 0) & (z2 > 0) & (cos < np.cos(np.deg2rad(min_parallax_deg)))
     ok &= (e1 < max_reprojection_px) & (e2 < max_reprojection_px)
-    return X, ok
+    return X, ok, cos
+
+
+def _accept_triangulated(
+    ok: np.ndarray, cos: np.ndarray, n_tracked: int, wide_parallax_deg: float, thin_map_tracks: int
+) -> np.ndarray:
+    """Which triangulated candidates become map points at a keyframe.
+
+    Points whose rays meet at `wide_parallax_deg` or more always do; the narrower ones (already
+    past the `ok` tests) only while the map is thin: the widest first, until `n_tracked` map
+    tracks plus the new points reach `thin_map_tracks`.
+
+    Args:
+        ok: (M,) triangulation passed (`_triangulate`'s mask).
+        cos: (M,) cosine of the ray angle of each point.
+        n_tracked: map points tracked now.
+        wide_parallax_deg: ray angle that is always wide enough, degrees.
+        thin_map_tracks: map size below which narrower points are taken.
+
+    Returns:
+        (M,) mask of the accepted points.
+    """
+    accept = ok & (cos < np.cos(np.deg2rad(wide_parallax_deg)))
+    room = thin_map_tracks - n_tracked - int(accept.sum())
+    if room > 0:
+        narrow = np.flatnonzero(ok & ~accept)
+        accept[narrow[np.argsort(cos[narrow], kind="stable")[:room]]] = True
+    return accept
 
 
 def _relative_pose(
@@ -277,6 +334,36 @@ def _relative_pose(
     _, R, t, mask = cv2.recoverPose(E, uv1, uv2, K, mask=mask.copy())
     t = t.ravel() / max(np.linalg.norm(t), 1e-12)
     return R, t, mask.ravel() > 0
+
+
+_ORB_PATCH_PX = 31
+_POPCOUNT = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1).sum(axis=1)
+
+
+def _orb_describe(orb: cv2.ORB, img: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Upright ORB descriptors at raw pixels `xy` (M, 2); returns (K, 32) uint8 and a mask (M,).
+
+    The orientation is fixed at 0 (a car's camera does not roll), so the descriptor is steered
+    BRIEF at the full resolution; corners too close to the border get none (mask False).
+    """
+    keypoints = [
+        cv2.KeyPoint(float(x), float(y), _ORB_PATCH_PX, 0.0, 0.0, 0, k)
+        for k, (x, y) in enumerate(xy)
+    ]
+    keypoints, desc = orb.compute(img, keypoints)
+    ok = np.zeros(xy.shape[0], bool)
+    if desc is None or not keypoints:
+        return np.zeros((0, 32), np.uint8), ok
+    index = np.fromiter((kp.class_id for kp in keypoints), np.int64, len(keypoints))
+    ok[index] = True
+    out = np.zeros((xy.shape[0], 32), np.uint8)
+    out[index] = desc
+    return out[ok], ok
+
+
+def _hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise Hamming distances of binary descriptors a, b (M, 32) uint8 -> (M,) bits."""
+    return _POPCOUNT[np.bitwise_xor(a, b)].sum(axis=1)
 
 
 def _invert(R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -454,6 +541,7 @@ class _FrontEnd:
         self.K = K
         self.dist = distortion if np.any(distortion != 0) else None
         self.fast = cv2.FastFeatureDetector_create(options.fast_threshold, True)
+        self.orb = cv2.ORB_create(edgeThreshold=_ORB_PATCH_PX, patchSize=_ORB_PATCH_PX)
         win = (options.klt_window_px, options.klt_window_px)
         criteria = (
             cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS,
@@ -465,6 +553,8 @@ class _FrontEnd:
         # map
         self.xyz = np.zeros((0, 3))
         self.good = np.zeros(0, bool)
+        self.desc = np.zeros((0, 32), np.uint8)  # ORB descriptor of each map point (map_search)
+        self.has_desc = np.zeros(0, bool)
         self.keyframes: list[_Keyframe] = []
         # tracks: pixel (raw, for KLT), map id (-1 = candidate), birth keyframe, birth pixel
         self.pts = np.zeros((0, 2), np.float32)
@@ -495,12 +585,21 @@ class _FrontEnd:
         out = cv2.undistortPoints(pts.reshape(-1, 1, 2).astype(np.float64), self.K, self.dist)
         return out.reshape(-1, 2) @ self.K[:2, :2].T + self.K[:2, 2]
 
-    def _detect(self, img: np.ndarray, existing: np.ndarray) -> np.ndarray:
-        """New FAST corners, the strongest one per grid cell not holding an existing track."""
+    def _detect(
+        self,
+        img: np.ndarray,
+        existing: np.ndarray,
+        keypoints: tuple[cv2.KeyPoint, ...] | None = None,
+    ) -> np.ndarray:
+        """New FAST corners, the strongest one per grid cell not holding an existing track.
+
+        `keypoints` are the FAST corners of `img` when already detected.
+        """
         room = self.o.max_tracks - existing.shape[0]
         if room <= 0:
             return np.zeros((0, 2), np.float32)
-        keypoints = self.fast.detect(img)
+        if keypoints is None:
+            keypoints = self.fast.detect(img)
         if not keypoints:
             return np.zeros((0, 2), np.float32)
         xy = cv2.KeyPoint_convert(keypoints).reshape(-1, 2)
@@ -585,8 +684,10 @@ class _FrontEnd:
         if self.state is TrackingState.INITIALISING:
             self.track_origin = self.track_origin[mask]
 
-    def _add_candidates(self, img: np.ndarray, kf_index: int) -> None:
-        new = self._detect(img, self.pts)
+    def _add_candidates(
+        self, img: np.ndarray, kf_index: int, corners: tuple[cv2.KeyPoint, ...] | None = None
+    ) -> None:
+        new = self._detect(img, self.pts, corners)
         n = new.shape[0]
         self.pts = np.vstack([self.pts, new]).astype(np.float32)
         self.ids = np.concatenate([self.ids, np.full(n, -1)])
@@ -601,6 +702,8 @@ class _FrontEnd:
         self.state = TrackingState.INITIALISING
         self.xyz = np.zeros((0, 3))
         self.good = np.zeros(0, bool)
+        self.desc = np.zeros((0, 32), np.uint8)
+        self.has_desc = np.zeros(0, bool)
         self.keyframes = []
         self.ref_frame = i
         self.pts = self._detect(img, np.zeros((0, 2), np.float32))
@@ -631,7 +734,7 @@ class _FrontEnd:
         if relative is None:
             return False
         R, t, inlier = relative
-        X, ok = _triangulate(
+        X, ok, _ = _triangulate(
             self.K,
             (np.eye(3), np.zeros(3)),
             (R, t),
@@ -658,6 +761,9 @@ class _FrontEnd:
         n_new = X_w.shape[0]
         self.xyz = X_w
         self.good = np.ones(n_new, bool)
+        self.desc = np.zeros((0, 32), np.uint8)
+        self.has_desc = np.zeros(0, bool)
+        self._add_descriptors(self.prev_img, self.pts[ok])
         ids = np.full(uv.shape[0], -1)
         ids[ok] = np.arange(n_new)
         self.ids = ids
@@ -783,11 +889,14 @@ class _FrontEnd:
         # 1. triangulate candidates against their birth keyframe
         cand = np.flatnonzero(self.ids < 0)
         cand = cand[self._wide_enough(cand, R, uv[cand])]
-        n_new = 0
+        X_all = np.zeros((cand.size, 3))
+        ok_all = np.zeros(cand.size, bool)
+        cos_all = np.ones(cand.size)
         for b in np.unique(self.birth_kf[cand]):
-            sel = cand[self.birth_kf[cand] == b]
+            group = self.birth_kf[cand] == b
+            sel = cand[group]
             kf = self.keyframes[b]
-            X, ok = _triangulate(
+            X_all[group], ok_all[group], cos_all[group] = _triangulate(
                 self.K,
                 (kf.R, kf.t),
                 (R, t),
@@ -796,18 +905,26 @@ class _FrontEnd:
                 o.min_parallax_deg,
                 o.max_reprojection_px,
             )
-            if not ok.any():
-                continue
-            sel = sel[ok]
+        accept = _accept_triangulated(
+            ok_all, cos_all, int((self.ids >= 0).sum()), o.wide_parallax_deg, o.thin_map_tracks
+        )
+        n_new = 0
+        for b in np.unique(self.birth_kf[cand[accept]]):
+            group = accept & (self.birth_kf[cand] == b)
+            sel, X = cand[group], X_all[group]
+            kf = self.keyframes[b]
             new_ids = np.arange(self.xyz.shape[0], self.xyz.shape[0] + sel.size)
-            self.xyz = np.vstack([self.xyz, X[ok]])
+            self.xyz = np.vstack([self.xyz, X])
             self.good = np.concatenate([self.good, np.ones(sel.size, bool)])
+            self._add_descriptors(img, self.pts[sel])
             self.ids[sel] = new_ids
             kf.point_ids = np.concatenate([kf.point_ids, new_ids])
             kf.uv = np.vstack([kf.uv, self.birth_uv[sel]])
             n_new += sel.size
         is_map = self.ids >= 0
         self.keyframes.append(_Keyframe(i, R, t, self.ids[is_map].copy(), uv[is_map].copy()))
+        corners = self.fast.detect(img)
+        n_found = self._search_map(img, corners, R, t, kf_index) if o.map_search else 0
         # 2. local bundle adjustment
         if len(self.keyframes) > o.ba_fixed:
             self._local_ba()
@@ -816,18 +933,122 @@ class _FrontEnd:
             bad = (self.ids >= 0) & ~self.good[np.maximum(self.ids, 0)]
             self._keep(~bad)
         # 3. refill the grid with new candidates born at this keyframe
-        self._add_candidates(img, kf_index)
+        self._add_candidates(img, kf_index, corners)
         self.frames_since_kf = 0
         self.kf_tracked = int((self.ids >= 0).sum())
         logger.debug(
-            "frame %d: keyframe %d, %d new points, %d map tracks, %d tracks",
+            "frame %d: keyframe %d, %d new points, %d found again, %d map tracks, %d tracks",
             i,
             kf_index,
             n_new,
+            n_found,
             self.kf_tracked,
             self.ids.shape[0],
         )
         return R, t
+
+    def _add_descriptors(self, img: np.ndarray, xy: np.ndarray) -> None:
+        """Append the ORB descriptors at raw pixels `xy` (M, 2) of `img` for M new map points."""
+        n = xy.shape[0]
+        desc = np.zeros((n, 32), np.uint8)
+        has = np.zeros(n, bool)
+        if self.o.map_search and n:
+            d, ok = _orb_describe(self.orb, img, xy)
+            desc[ok], has[ok] = d, True
+        self.desc = np.vstack([self.desc, desc])
+        self.has_desc = np.concatenate([self.has_desc, has])
+
+    def _search_map(
+        self,
+        img: np.ndarray,
+        corners: tuple[cv2.KeyPoint, ...],
+        R: np.ndarray,
+        t: np.ndarray,
+        kf_index: int,
+    ) -> int:
+        """Find untracked map points of the window again in keyframe `kf_index` (`map_search`).
+
+        Returns:
+            the number of map points found again; each becomes a track and an observation of the
+            new keyframe.
+        """
+        o = self.o
+        if not corners:
+            return 0
+        window = self.keyframes[-o.ba_window :]
+        local = np.unique(np.concatenate([kf.point_ids for kf in window]))
+        tracked = np.zeros(self.xyz.shape[0], bool)
+        tracked[self.ids[self.ids >= 0]] = True
+        local = local[self.good[local] & self.has_desc[local] & ~tracked[local]]
+        if local.size == 0:
+            return 0
+        h, w = img.shape
+        proj, z = _project(self.K, R, t, self.xyz[local])
+        border = _ORB_PATCH_PX // 2 + 1
+        inside = (
+            (z > 0)
+            & (proj[:, 0] >= border)
+            & (proj[:, 0] < w - border)
+            & (proj[:, 1] >= border)
+            & (proj[:, 1] < h - border)
+        )
+        local, proj = local[inside], proj[inside]
+        if local.size == 0:
+            return 0
+        xy = cv2.KeyPoint_convert(corners).reshape(-1, 2)
+        xy_u = self._undistort(xy)
+        # corners on an existing track are that track
+        if self.pts.shape[0]:
+            near, _ = cKDTree(self._undistort(self.pts)).query(xy_u, distance_upper_bound=3.0)
+            free = ~np.isfinite(near)
+        else:
+            free = np.ones(xy.shape[0], bool)
+        corner_idx = np.flatnonzero(free)
+        if corner_idx.size == 0:
+            return 0
+        neighbours = cKDTree(xy_u[corner_idx]).query_ball_point(proj, o.map_search_radius_px)
+        lengths = np.fromiter((len(nb) for nb in neighbours), np.int64, len(neighbours))
+        if lengths.sum() == 0:
+            return 0
+        pair_pt = np.repeat(np.arange(local.size), lengths)
+        pair_corner = corner_idx[np.concatenate([nb for nb in neighbours if nb]).astype(np.int64)]
+        used = np.unique(pair_corner)
+        desc, ok = _orb_describe(self.orb, img, xy[used])
+        lookup = np.full(xy.shape[0], -1)
+        lookup[used[ok]] = np.arange(int(ok.sum()))
+        slot = lookup[pair_corner]
+        keep = slot >= 0
+        pair_pt, pair_corner, slot = pair_pt[keep], pair_corner[keep], slot[keep]
+        if pair_pt.size == 0:
+            return 0
+        dist = _hamming(self.desc[local[pair_pt]], desc[slot])
+        # best and second best corner per map point
+        order = np.lexsort((dist, pair_pt))
+        pair_pt, pair_corner, dist = pair_pt[order], pair_corner[order], dist[order]
+        first = np.flatnonzero(np.r_[True, pair_pt[1:] != pair_pt[:-1]])
+        best = dist[first]
+        has_second = np.r_[first[1:], pair_pt.size] - first > 1
+        second = np.where(has_second, dist[np.minimum(first + 1, pair_pt.size - 1)], 256)
+        accept = (best <= o.map_search_max_hamming) & (best < o.map_search_ratio * second)
+        pts_sel, corner_sel, best = pair_pt[first][accept], pair_corner[first][accept], best[accept]
+        # a corner claimed by two map points goes to the closer descriptor
+        order = np.lexsort((best, corner_sel))
+        pts_sel, corner_sel = pts_sel[order], corner_sel[order]
+        unique_corner = np.r_[True, corner_sel[1:] != corner_sel[:-1]]
+        pts_sel, corner_sel = pts_sel[unique_corner], corner_sel[unique_corner]
+        n = pts_sel.size
+        if n == 0:
+            return 0
+        found = local[pts_sel]
+        self.pts = np.vstack([self.pts, xy[corner_sel]]).astype(np.float32)
+        self.ids = np.concatenate([self.ids, found])
+        self.birth_kf = np.concatenate([self.birth_kf, np.full(n, kf_index)])
+        self.birth_uv = np.vstack([self.birth_uv, xy_u[corner_sel]])
+        self.flow = np.vstack([self.flow, np.zeros((n, 2), np.float32)])
+        kf = self.keyframes[kf_index]
+        kf.point_ids = np.concatenate([kf.point_ids, found])
+        kf.uv = np.vstack([kf.uv, xy_u[corner_sel]])
+        return n
 
     def _wide_enough(self, cand: np.ndarray, R: np.ndarray, uv: np.ndarray) -> np.ndarray:
         """Mask of the candidates whose two viewing rays may meet at `min_parallax_deg`.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -28,8 +29,6 @@ def _scene(rng: np.random.Generator, n_cams: int = 6, n_pts: int = 300):
 
 
 def test_rodrigues_matches_opencv():
-    import cv2
-
     rvecs = np.random.default_rng(1).normal(0, 1.0, (5, 3))
     rvecs[0] = 0.0
     for r, R in zip(rvecs, fe._rodrigues(rvecs), strict=True):
@@ -71,9 +70,35 @@ def test_triangulate_keeps_good_points_and_rejects_behind_and_low_parallax():
     X = np.array([[0.0, 0.0, 10.0], [0.5, 0.2, 500.0], [0.0, 0.0, -10.0]])
     uv1 = fe._project(K, *pose1, X)[0]
     uv2 = fe._project(K, *pose2, X)[0]
-    Xt, ok = fe._triangulate(K, pose1, pose2, uv1, uv2, 1.0, 2.0)
+    Xt, ok, cos = fe._triangulate(K, pose1, pose2, uv1, uv2, 1.0, 2.0)
     assert ok.tolist() == [True, False, False]
     np.testing.assert_allclose(Xt[0], X[0], atol=1e-6)
+    np.testing.assert_allclose(cos[0], np.cos(np.arctan(1.0 / 10.0)), atol=1e-9)
+
+
+def test_accept_triangulated_takes_wide_rays_and_fills_a_thin_map_widest_first():
+    angles = np.array([6.0, 3.5, 4.5, 2.0, 5.5, 4.0])
+    cos = np.cos(np.deg2rad(angles))
+    ok = np.array([True, True, True, False, True, True])  # the 2 deg point failed triangulation
+    # a full map: only the rays at 5 deg or more
+    full = fe._accept_triangulated(ok, cos, 500, 5.0, 100)
+    assert full.tolist() == [True, False, False, False, True, False]
+    # a thin map (97 tracked + 2 wide = 99 < 101): the two widest narrow rays fill it to 101
+    thin = fe._accept_triangulated(ok, cos, 97, 5.0, 101)
+    assert thin.tolist() == [True, False, True, False, True, True]
+
+
+def test_orb_descriptors_match_the_same_corner_in_a_shifted_image():
+    rng = np.random.default_rng(4)
+    img = (rng.random((120, 160)) * 255).astype(np.uint8)
+    img = np.ascontiguousarray(np.kron(img, np.ones((2, 2), np.uint8)))  # 240 x 320, blocky
+    shifted = np.roll(img, (3, 5), axis=(0, 1))
+    xy = np.array([[100.0, 80.0], [200.0, 150.0], [3.0, 3.0]])  # the last one is at the border
+    d0, ok0 = fe._orb_describe(cv2.ORB_create(), img, xy)
+    d1, ok1 = fe._orb_describe(cv2.ORB_create(), shifted, xy + [5.0, 3.0])
+    assert ok0.tolist() == [True, True, False]
+    np.testing.assert_array_equal(fe._hamming(d0, d1), [0, 0])
+    assert fe._hamming(d0[:1], d1[1:]).item() > 64  # different corners are far apart
 
 
 def test_relative_pose_recovers_forward_motion_despite_outliers():
@@ -124,6 +149,7 @@ def test_blank_and_duplicate_frames_are_detected():
         ("pnp_threshold_px", float("nan"), "pnp_threshold_px"),
         ("min_parallax_deg", -1.0, "min_parallax_deg"),
         ("init_min_parallax_deg", 90.0, "init_min_parallax_deg"),
+        ("wide_parallax_deg", 2.0, "wide_parallax_deg"),
     ],
 )
 def test_options_reject_invalid_values(field, value, match):
