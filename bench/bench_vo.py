@@ -1,7 +1,8 @@
 """Monocular VO backends side by side: accuracy, scale consistency and speed per sequence.
 
-`python -m bench.bench_vo [--backends opencv colmap] [--sequences NAME ...] [--frames N]`
-prints one table. Per sequence and backend (each run through `vo.reconstruct(cache=False)`):
+`python -m bench.bench_vo [--backends opencv colmap] [--sequences NAME ...] [--frames N]
+[--repeats N]` prints one table. Per sequence and backend (each run through
+`vo.reconstruct(cache=False)`):
 
 - valid: frames tracked / registered;
 - ATE %: evo APE (translation) RMSE after Sim(3) alignment on the valid frames, in % of the
@@ -12,6 +13,13 @@ prints one table. Per sequence and backend (each run through `vo.reconstruct(cac
   machine is shared, so wall time counts other people's load; CPU time does not, but includes
   every thread of this process), and s/frame (wall);
 - the load average before and after the runs, so timings from a shared machine can be judged.
+
+Repeats: one run is one draw of a chaotic process. On the 300-frame KITTI excerpts a change of
+1e-16 in a rotation (a Rodrigues round trip) or of 1e-9 in the focal length moves the OpenCV
+front end's ATE by 0.1-0.3 points (KITTI 05: 1.15 % for the focal as given, 1.29 +- 0.07 % over
+five draws). `--repeats N` runs each backend N times with the focal length scaled by
+(1 + 1e-9 k), k = 0..N-1, and prints the mean +- standard deviation of ATE and scale CV and the
+median timing; compare options by these means, not by single runs.
 
 Sequences: the three real KITTI excerpts of the shared data and a synthetic drive written by
 `vo.synth` (300 frames, seed 7) into a temporary folder.
@@ -38,34 +46,66 @@ REAL = ["kitti00_f0-299", "kitti05_f0-299", "kitti_seq2_nielsen"]
 SYNTH = "synthetic_drive_300"
 
 
-def _row(name: str, seq, backend: str) -> list[str]:
-    wall0, cpu0 = time.perf_counter(), time.process_time()
+class _FocalScaled:
+    """A sequence whose focal lengths are scaled by `factor` (every other attribute delegated)."""
+
+    def __init__(self, base, factor: float) -> None:
+        self._base = base
+        intr = base.intrinsics
+        self.intrinsics = dataclasses.replace(intr, fx=intr.fx * factor, fy=intr.fy * factor)
+
+    def __len__(self) -> int:
+        return len(self._base)
+
+    def __getattr__(self, name: str):
+        return getattr(self._base, name)
+
+
+def _row(name: str, seq, backend: str, repeats: int = 1) -> list[str]:
     try:
         _, options_type, _ = _backend(backend)
-        options = options_type()
-        if "show_progress" in {f.name for f in dataclasses.fields(options)}:
-            options = dataclasses.replace(options, show_progress=False)
-        traj = reconstruct(seq, backend, options, cache=False)
     except (ImportError, NotImplementedError) as err:  # backend not available here
         return [name, backend, f"n/a ({type(err).__name__})", "", "", "", "", "", ""]
-    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
-    valid = traj.is_valid
+    options = options_type()
+    if "show_progress" in {f.name for f in dataclasses.fields(options)}:
+        options = dataclasses.replace(options, show_progress=False)
     gt = seq.exact_ground_truth if seq.exact_ground_truth is not None else seq.ground_truth
     ref = gt.positions_m
-    if valid.sum() >= 3:
-        err = ate(seq.times_s[valid], traj.positions_m[valid], ref[valid], align="sim3")
-        cv = scale_consistency(traj.positions_m[valid], ref[valid])
-        ate_pct, path, cv_txt = f"{err.rmse_pct:.2f}", f"{err.path_length_m:.1f}", f"{cv:.3f}"
-    else:
-        ate_pct, path, cv_txt = "n/a", "", "n/a"
     n = len(seq)
+    ates, cvs, walls, cpus, n_valid, path = [], [], [], [], [], ""
+    for k in range(repeats):
+        run_seq = seq if k == 0 else _FocalScaled(seq, 1.0 + 1e-9 * k)
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        try:
+            traj = reconstruct(run_seq, backend, options, cache=False)
+        except (ImportError, NotImplementedError) as err:  # backend not available here
+            return [name, backend, f"n/a ({type(err).__name__})", "", "", "", "", "", ""]
+        walls.append(time.perf_counter() - wall0)
+        cpus.append(time.process_time() - cpu0)
+        valid = traj.is_valid
+        n_valid.append(int(valid.sum()))
+        if valid.sum() >= 3:
+            err = ate(seq.times_s[valid], traj.positions_m[valid], ref[valid], align="sim3")
+            ates.append(err.rmse_pct)
+            cvs.append(scale_consistency(traj.positions_m[valid], ref[valid]))
+            path = f"{err.path_length_m:.1f}"
+
+    def stat(values: list[float], digits: int) -> str:
+        if not values:
+            return "n/a"
+        if repeats == 1:
+            return f"{values[0]:.{digits}f}"
+        return f"{np.mean(values):.{digits}f}+-{np.std(values):.{digits}f}"
+
+    wall, cpu = float(np.median(walls)), float(np.median(cpus))
+    valid_txt = f"{n_valid[0]}/{n}" if repeats == 1 else f"{min(n_valid)}-{max(n_valid)}/{n}"
     return [
         name,
         backend,
-        f"{int(valid.sum())}/{n}",
-        ate_pct,
+        valid_txt,
+        stat(ates, 2),
         path,
-        cv_txt,
+        stat(cvs, 3),
         f"{n / wall:.1f}",
         f"{n / cpu:.1f}",
         f"{wall / n:.3f}",
@@ -85,6 +125,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--backends", nargs="+", default=sorted(BACKENDS), choices=sorted(BACKENDS))
     parser.add_argument("--sequences", nargs="+", default=[*REAL, SYNTH])
     parser.add_argument("--frames", type=int, default=None, help="first N frames of each")
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="runs per backend and sequence, focal scaled by 1 + 1e-9 k (mean +- sd)",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     rows = []
@@ -104,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.frames is not None and args.frames < len(seq):
                 seq = seq.subset(0, args.frames)
             for backend in args.backends:
-                rows.append(_row(name, seq, backend))
+                rows.append(_row(name, seq, backend, args.repeats))
     _print_table(rows)
     load_after = os.getloadavg()
     print(
@@ -114,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         + ", ".join(f"{x:.2f}" for x in load_after)
         + f" ({os.cpu_count()} CPUs; wall fps counts other processes, CPU fps does not)"
     )
-    finite = [float(r[3]) for r in rows if r[3] not in ("", "n/a")]
+    finite = [float(r[3].split("+-")[0]) for r in rows if r[3] not in ("", "n/a")]
     if finite:
         print(f"\nmedian ATE over runs: {np.median(finite):.2f} %")
     return 0

@@ -198,7 +198,8 @@ def test_kitti00_excerpt_end_to_end_accuracy_and_scale_consistency(shared_data):
     np.testing.assert_allclose(traj.T_world_cam[0], np.eye(4), atol=1e-9)  # world = first camera
     ref = base.ground_truth.positions_m
     err = ate(base.times_s, traj.positions_m, ref, align="sim3")
-    # measured: 0.30 % of the 84 m path and a scale CV of 0.015 (USAC init; the target is 1 %)
+    # measured: 0.30 % of the 84 m path and a scale CV of 0.016 (11 px KLT window; 15 px: 0.30 %,
+    # 0.015; the target is 1 %)
     assert err.rmse_pct < 0.4
     assert scale_consistency(traj.positions_m, ref) < 0.025
     assert (traj.n_inliers[1:] >= OpenCVOptions().min_pnp_inliers).all()
@@ -216,6 +217,7 @@ def test_synthetic_drive_end_to_end_accuracy_and_scale_consistency(tmp_path):
     assert traj.is_valid.all()
     ref = seq.exact_ground_truth.positions_m
     err = ate(seq.times_s, traj.positions_m, ref, align="sim3")
-    # measured (generator of 19:50, seed 7, USAC init): 0.05 % of the 22 m path, scale CV 0.014
+    # measured (seed 7, 11 px KLT window): 0.06 % of the 22 m path, scale CV 0.010 (15 px window:
+    # 0.05 %, 0.014)
     assert err.rmse_pct < 0.1
     assert scale_consistency(traj.positions_m, ref) < 0.045
