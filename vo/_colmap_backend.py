@@ -18,12 +18,15 @@ Pipeline (the backend ``"colmap"`` of `vo.reconstruct.BACKENDS`):
 4. Mapping, per chunk of ``chunk_size`` frames overlapping by ``chunk_overlap`` (the matches are
    computed once for the whole sequence; each chunk maps its own frames): COLMAP's incremental
    mapper with settings for forward driving motion (a small initial triangulation angle, a
-   forward-motion limit near 1, no intrinsics refinement), or the global mapper (GLOMAP).
+   forward-motion limit near 1; with ``refine_intrinsics`` the focal lengths move in the global
+   bundle adjustments, COLMAP's local ones hold them once the model outgrows the local window),
+   or the global mapper (GLOMAP).
 5. Joining: every model (several chunks, or several models from one chunk) becomes a piece with
-   camera-to-world poses per registered frame. Starting from the largest piece, pieces that share at
-   least ``min_shared_frames`` frames with the result are brought into its frame by a Sim(3)
-   fitted on the shared poses (see `_sim3_from_poses`) and added; pieces that never connect are
-   dropped and their frames marked invalid.
+   camera-to-world poses per registered frame; a model whose refined focal lengths left the
+   calibration by more than ``max_focal_change`` is degenerate and dropped first. Starting from
+   the largest piece, pieces that share at least ``min_shared_frames`` frames with the result
+   are brought into its frame by a Sim(3) fitted on the shared poses (see `_sim3_from_poses`)
+   and added; pieces that never connect are dropped and their frames marked invalid.
 6. The world frame is moved to the first registered camera (x right, y down, z forward: the
    ground plane is XZ). Frames that were not registered keep ``is_valid = False``; their poses
    are interpolated in time between the nearest registered frames (linear in position, slerp in
@@ -128,6 +131,15 @@ class ColmapOptions:
         chunk_overlap: Frames shared by consecutive chunks (used to join them).
         min_shared_frames: Registered frames two pieces must share to be joined.
         min_model_size: Smallest model COLMAP keeps, frames.
+        max_focal_change: Largest relative change of a refined focal length from the calibration
+            (``|f / f_calib - 1|``, either focal) for a model to be kept; models beyond it are
+            degenerate and dropped before joining. Measured: the kept models of the three KITTI
+            excerpts refine their focals by at most 5.5 % (fy 668 px for 707 on kitti05_f0-299),
+            while the small extra models the mapper also returns reach 64-99 % (on
+            kitti05_f0-299 chunk [180, 300) an 11-frame model with fy = 120 px, on
+            kitti00_f0-299 a 3-frame model with f = 2 px). Harmless there only because a larger
+            model covered the same frames; where it did not (a chunk whose good model failed),
+            such a model would be joined with garbage poses. Ignored with fixed intrinsics.
         num_threads: Threads for feature extraction and matching (-1: all cores). Their output
             does not depend on thread scheduling: the images are renumbered in frame order after
             extraction and each pair's RANSAC is seeded with ``random_seed``.
@@ -168,6 +180,7 @@ class ColmapOptions:
     chunk_overlap: int = 20
     min_shared_frames: int = 3
     min_model_size: int = 10
+    max_focal_change: float = 0.5
     num_threads: int = 2
     mapper_num_threads: int = 1
     random_seed: int = 0
@@ -200,6 +213,7 @@ class ColmapOptions:
             "init_min_tri_angle_deg",
             "min_tri_angle_deg",
             "init_max_forward_motion",
+            "max_focal_change",
         )
         for name in positive:
             if not getattr(self, name) > 0:
@@ -622,11 +636,43 @@ def _global_options(pycolmap: object, o: ColmapOptions, names: list[str]) -> obj
     return opts
 
 
-def _pieces_from_models(models: dict, label: str) -> list[_Piece]:
+def _focal_change(fx: float, fy: float, fx0: float, fy0: float) -> float:
+    """Largest relative change ``|f / f0 - 1|`` of the focal lengths (pixels) from calibration."""
+    return max(abs(fx / fx0 - 1.0), abs(fy / fy0 - 1.0))
+
+
+def _pieces_from_models(
+    models: dict, label: str, focal0: tuple[float, float] | None = None, max_change: float = 0.5
+) -> list[_Piece]:
+    """Camera-to-world poses per registered frame of each model.
+
+    Args:
+        models: pycolmap reconstructions by model index.
+        label: names the chunk in log messages.
+        focal0: calibrated (fx, fy) in pixels; when given, a model whose camera's focal lengths
+            changed by more than ``max_change`` (see `_focal_change`) is dropped as degenerate.
+        max_change: see ``focal0``.
+    """
     pieces = []
     for key, rec in models.items():
+        degenerate = False
         for camera in rec.cameras.values():
             logger.debug("colmap: %s model %d camera %s", label, key, camera.params_to_string())
+            if focal0 is not None:
+                change = _focal_change(camera.focal_length_x, camera.focal_length_y, *focal0)
+                degenerate = degenerate or change > max_change
+        if degenerate:
+            logger.warning(
+                "colmap: %s model %d (%d frames) dropped: focal lengths %s moved by > %.0f %% "
+                "from the calibration",
+                label,
+                key,
+                rec.num_reg_images(),
+                [round(c.focal_length_x, 1) for c in rec.cameras.values()]
+                + [round(c.focal_length_y, 1) for c in rec.cameras.values()],
+                100 * max_change,
+            )
+            continue
         T, n_tracked = {}, {}
         for image in rec.images.values():
             if not image.has_pose:
@@ -732,6 +778,7 @@ def run_colmap(seq: Sequence, options: ColmapOptions) -> VoTrajectory:
             ids, usable = _match(pycolmap, db_path, work, names, options)
             t_match = time.perf_counter()
             chunks = _chunks(n, options.chunk_size, options.chunk_overlap)
+            focal0 = (float(seq.intrinsics.fx), float(seq.intrinsics.fy))
             pieces: list[_Piece] = []
             with tqdm(
                 total=sum(b - a for a, b in chunks),
@@ -753,7 +800,12 @@ def run_colmap(seq: Sequence, options: ColmapOptions) -> VoTrajectory:
                         options,
                         bar,
                     )
-                    new = _pieces_from_models(models, f"chunk {c} [{a}, {b})")
+                    new = _pieces_from_models(
+                        models,
+                        f"chunk {c} [{a}, {b})",
+                        focal0 if options.refine_intrinsics else None,
+                        options.max_focal_change,
+                    )
                     logger.info(
                         "colmap: chunk %d [%d, %d): %d model(s), %s frames registered",
                         c,

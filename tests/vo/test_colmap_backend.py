@@ -12,10 +12,12 @@ from scipy.spatial.transform import Rotation
 from vo._colmap_backend import (
     ColmapOptions,
     _chunks,
+    _focal_change,
     _join_pieces,
     _order_image_ids,
     _pairs,
     _Piece,
+    _pieces_from_models,
     _sim3_from_poses,
     run_colmap,
 )
@@ -45,6 +47,7 @@ from vo.reconstruct import bridge_invalid_poses
         ("mapper_num_threads", -2),
         ("refine_intrinsics", "yes"),
         ("vocab_tree_path", 3),
+        ("max_focal_change", 0.0),
     ],
 )
 def test_options_reject_bad_value_naming_field(field: str, value: object) -> None:
@@ -164,6 +167,39 @@ def test_bridge_interpolates_invalid_frames_in_time() -> None:
     np.testing.assert_allclose(Rotation.from_matrix(out[2, :3, :3]).as_euler("xyz")[1], 0.2)
     np.testing.assert_allclose(out[4], T[3])  # held at the end
     np.testing.assert_array_equal(out[valid], T[valid])
+
+
+def test_focal_change_is_the_larger_relative_change() -> None:
+    assert _focal_change(707.0, 707.0, 707.0, 707.0) == 0.0
+    np.testing.assert_allclose(_focal_change(684.5, 668.3, 707.0, 707.0), 1 - 668.3 / 707.0)
+    np.testing.assert_allclose(_focal_change(724.9, 120.1, 707.0, 707.0), 1 - 120.1 / 707.0)
+
+
+def _model(pycolmap: object, focals: tuple[float, float], n: int, first: int) -> object:
+    """A reconstruction with one PINHOLE camera and n registered frames named first, first+1, ..."""
+    rec = pycolmap.Reconstruction()
+    camera = pycolmap.Camera.create_from_model_name(1, "PINHOLE", 700.0, 1226, 370)
+    camera.params = [focals[0], focals[1], 613.0, 185.0]
+    rec.add_camera_with_trivial_rig(camera)
+    for k in range(n):
+        pose = pycolmap.Rigid3d(pycolmap.Rotation3d(), np.array([0.0, 0.0, -float(k)]))
+        image = pycolmap.Image(name=f"{first + k:06d}.png", camera_id=1, image_id=k + 1)
+        rec.add_image_with_trivial_frame(image, pose)
+    return rec
+
+
+def test_pieces_from_models_drops_degenerate_focal() -> None:
+    import pycolmap
+
+    # focals as measured on kitti05_f0-299 chunk [180, 300): a good model and an 11-frame one
+    models = {
+        0: _model(pycolmap, (724.9, 120.1), 11, 180),
+        1: _model(pycolmap, (690.5, 710.8), 5, 180),
+    }
+    kept = _pieces_from_models(models, "chunk", (707.0, 707.0), 0.5)
+    assert [len(p) for p in kept] == [5]
+    np.testing.assert_allclose(kept[0].T_world_cam[183][:3, 3], [0.0, 0.0, 3.0])
+    assert len(_pieces_from_models(models, "chunk")) == 2  # no calibration given: all kept
 
 
 def _database_in_reverse_order(path: Path, names: list[str]) -> dict[str, np.ndarray]:
