@@ -74,17 +74,40 @@ _READABLE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", 
 class ColmapOptions:
     """Settings of the pycolmap backend (validated on construction).
 
-    The defaults are chosen for forward driving at KITTI resolution on two CPU cores: a few
-    thousand SIFT features at the original resolution without the upsampled first octave
-    (``first_octave=0``; -1 doubles the image, about 3x slower for little gain in accuracy), a
-    short sequential overlap (10, or quadratic overlap, cost more and were no more accurate), and
-    an incremental mapper that can initialise on forward motion (the global mapper was measured
-    slower and less accurate: 1.13 % against 1.01 % ATE on kitti00_f0-299 with fixed intrinsics).
+    The defaults are chosen for forward driving at KITTI resolution on two CPU cores: SIFT at
+    the original resolution (the peak threshold, not ``max_num_features``, sets how many: 560-1840
+    per frame of the KITTI excerpts, median 810-1240, so a cap above 2000 changes nothing),
+    without the upsampled first octave (``first_octave=0``; -1 doubles the image, about 3x
+    slower for little gain in accuracy), a short sequential overlap (10, or quadratic overlap,
+    cost more and were no more accurate), and an incremental mapper that can initialise on
+    forward motion (the global mapper was measured slower and less accurate: 1.13 % against
+    1.01 % ATE on kitti00_f0-299 with fixed intrinsics).
     Measured with the defaults (ATE after Sim(3), % of path; CPU seconds per frame, both cores
     summed; `bench.bench_vo` at load average 3-5 on 2 cores): kitti_seq2_nielsen 0.17 %, 0.45 s;
-    kitti00_f0-299 0.21 %, 0.63 s; kitti05_f0-299 0.57 % (one piece), 0.71 s. Alone at load ~1-3
+    kitti00_f0-299 0.21 %, 0.63 s; kitti05_f0-299 0.57 % (chunked), 0.71 s. Alone at load ~1-3
     kitti05_f0-299 took 0.73 s per frame of wall time (extract 0.30, match 0.16, map 0.28).
     Every run on the same frames gives the same poses (see ``num_threads``, ``mapper_num_threads``).
+
+    Where kitti05_f0-299's 0.57 % comes from: the halves on either side of its 94 deg turn are
+    each right (ATE 0.10 % on frames 0-139, 0.18 % on 160-279); the error is their relative pose
+    across the turn (refined focal 684 px: the turn 2.6 deg too wide, the scale 2.6 % lower after
+    it). In the turn the model keeps 300-370 3-D points per frame instead of 700-900 (frames
+    145-160 give 760-930 SIFT features). Tried against it and not adopted (ATE % on
+    kitti05_f0-299, scale CV, CPU s/frame; baseline in the same session 0.568 %, 0.0097, 0.65 at
+    load 3-6; kitti00_f0-299 0.211 %, kitti_seq2_nielsen 0.168 %): one focal (SIMPLE_PINHOLE,
+    f = 684.5) 0.581 %; principal point refined too 0.285 % against 0.293 % on frames 0-199 but
+    the chunk [180, 300) then built no usable model (200/300 frames); more global bundle
+    adjustments (frames and points ratio 1.05) 0.558 %, 0.80 s; ba_local_num_images 10 / 15
+    0.571 / 0.588 %; COLMAP's ba_local_min_tri_angle 2 deg (6) 0.581 %; two-view tracks kept
+    in triangulation 0.569 %; min_tri_angle_deg 1.0 0.554 %, CV 0.0080 but kitti00_f0-299
+    0.241 %; filter_max_reproj_error 2 px (4) 0.542 % at 1.12 s (mapping 2.6x slower);
+    peak_threshold 0.004 (1.1-1.45x the features) 0.549 %, 0.73 s but kitti00_f0-299 0.246 %
+    (nielsen 0.155 %); max_ratio 0.7 and max_error_px 2.0: the chunk [180, 300) failed / 0.588 %;
+    one piece 0.521 % (0.530 % with min_tri_angle_deg 1.0). With the calibrated focal the turn
+    comes out right every time (93.2-93.3 deg, ground truth 93.2) but the scale still jumps
+    8-9 % in it whatever the features: 2.04 % (peak_threshold 0.004: 2.16 %, max_ratio 0.7:
+    2.41 %, max_error_px 2: 2.08 %; 0.96 % on frames 0-279, the chunk [180, 300) also stretching
+    frames 280-293 2-4x).
 
     Attributes:
         max_num_features: SIFT features kept per image.
@@ -92,6 +115,14 @@ class ColmapOptions:
         max_image_size: Images are downscaled so their longer side is at most this (pixels) before
             extraction; keypoints are scaled back. 0 keeps the original size.
         peak_threshold: SIFT detector peak threshold (COLMAP's default is 0.02 / octave levels).
+        upright: Upright SIFT: no orientation assignment, every descriptor taken at orientation 0
+            (a car-mounted camera hardly rolls, so the orientation is only noise, and COLMAP's
+            default gives a keypoint up to 2 orientations, duplicating ambiguous ones). On by
+            default: measured kitti05_f0-299 0.568 -> 0.496 % ATE (scale CV 0.0097 -> 0.0090),
+            kitti00_f0-299 0.211 -> 0.202 % (CV 0.0112 -> 0.0111), about the same CPU time per
+            frame (kitti05 0.65 s both, kitti00 0.58 -> 0.56 s: extraction 0.25 -> 0.21 and
+            matching 0.13 -> 0.10 s with 0.7-1.0x the keypoints, mapping 0.27 -> 0.34 s on
+            kitti05). Turn it off for a camera that rolls (hand-held, drones).
         min_keypoints: Frames with fewer features are left out of matching and never registered.
         overlap: Each usable frame is matched with the next ``overlap`` usable frames.
         quadratic_overlap: Also match frames 2**k ahead (k < overlap).
@@ -158,6 +189,7 @@ class ColmapOptions:
     first_octave: int = 0
     max_image_size: int = 0
     peak_threshold: float = 0.02 / 3
+    upright: bool = True
     min_keypoints: int = 100
     overlap: int = 5
     quadratic_overlap: bool = False
@@ -476,6 +508,7 @@ def _extract(
     ext.sift.max_num_features = o.max_num_features
     ext.sift.first_octave = o.first_octave
     ext.sift.peak_threshold = o.peak_threshold
+    ext.sift.upright = o.upright
     pycolmap.extract_features(  # type: ignore[attr-defined]
         db_path,
         image_dir,
