@@ -17,7 +17,10 @@ Pipeline per frame (the backend ``"opencv"`` of `vo.reconstruct.BACKENDS`):
    (narrower ones wait for a later keyframe), a local bundle adjustment (`bundle_adjust`:
    Levenberg-Marquardt with analytic Jacobians, Schur complement, Huber loss) refines the last
    keyframes and their points with the oldest two held fixed (gauge and scale), and new FAST
-   corners refill the empty cells of an image grid.
+   corners refill the empty cells of an image grid. Before the adjustment, map points of the
+   window that are no longer tracked are searched for again (`OpenCVOptions.map_search`): each is
+   projected with the keyframe pose and its ORB descriptor, stored when it was triangulated, is
+   matched against the keyframe's FAST corners near the projection; a match tracks it again.
 6. Tracking loss (too few PnP inliers): the map is dropped and the front end re-initialises. The
    new map is anchored at a constant-velocity extrapolation of the last tracked pose, and its scale
    is set so that the speed of the old map (VO units per second over the last tracked steps) is
@@ -111,7 +114,17 @@ class OpenCVOptions:
         wide_parallax_deg: candidates whose rays meet at this angle or more are triangulated at
             every keyframe ...
         thin_map_tracks: ... narrower ones (down to `min_parallax_deg`) only while fewer map
-            points than this are tracked, the widest first.
+            points than this are tracked, the widest first. Measured (means over 4-5 runs, see
+            below), 3 deg for all (the default) against 5 deg with a thin-map fill: with the
+            15 px KLT window and a fill below 60 tracks, KITTI 00/05/nielsen 0.84/1.29/0.71 ->
+            0.59/0.72/0.28 %, but KITTI 05 lost tracking in the turn (frame ~144) in every run
+            and gains from the constant-velocity re-initialisation there (tracked through the
+            turn, with a fill below 100: 1.34 %); the 300-frame drive 0.09 -> 0.12 %. With the
+            11 px window: fill below 100 0.63/1.22/0.37 % against 0.79/1.13/0.58 % (05 worse);
+            fill below 60 loses frames on all three and 05 varies from 0.7 to 3.0 %. 5 deg with
+            no fill loses frames (the nielsen highway map starves twice). Not the default.
+            Larger angles slow the scale creep of the real excerpts (KITTI 05 step-length ratio
+            end/start: 2 deg 1.24, 3 deg 1.19, 5 deg 1.12); the generated drives show none.
         max_reprojection_px: largest reprojection error of a triangulated point.
         ba_window: keyframes in the local bundle adjustment.
         ba_fixed: oldest keyframes of the window held fixed (2 holds gauge and scale).
@@ -124,6 +137,13 @@ class OpenCVOptions:
         map_search_radius_px: search radius around the projection, pixels.
         map_search_max_hamming: largest Hamming distance (of 256 bits) of a match.
         map_search_ratio: the best match must beat the second best by this ratio.
+            Measured (11 px window, means over 4-5 runs): it finds ~15-25 map points again per
+            KITTI keyframe (4-6 % of the tracked ones) for ~1 ms per frame. Mean ATE, off -> on:
+            KITTI 00 0.79 -> 0.67 %, 05 1.13 -> 1.07 %, nielsen 0.58 -> 0.55 %, 300-frame drive
+            0.050 -> 0.040 % (scale CV 0.015 -> 0.016), 2000-frame drive 0.23 -> 0.13 % over 3
+            runs (CV 0.015 -> 0.016). With the 15 px window: 0.84/1.29/0.71 -> 0.73/1.24/0.47 %.
+            The default. A first version called ORB once per birth keyframe with an 8-level
+            pyramid and gathered neighbours in Python lists (+6 ms per frame on KITTI 05).
         min_texture_std: a frame whose gray-level standard deviation is below this is blank.
         duplicate_max_diff: a frame whose mean absolute difference to the previous good frame is
             below this (gray levels) is a duplicate.
@@ -163,7 +183,7 @@ class OpenCVOptions:
     ba_fixed: int = 2
     ba_iterations: int = 3
     ba_huber_px: float = 1.0
-    map_search: bool = False
+    map_search: bool = True
     map_search_radius_px: float = 8.0
     map_search_max_hamming: int = 64
     map_search_ratio: float = 0.8
@@ -342,6 +362,7 @@ def _relative_pose(
 
 
 _ORB_PATCH_PX = 31
+_SEARCH_K = 4  # corners compared per projected map point
 _POPCOUNT = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1).sum(axis=1)
 
 
@@ -546,7 +567,8 @@ class _FrontEnd:
         self.K = K
         self.dist = distortion if np.any(distortion != 0) else None
         self.fast = cv2.FastFeatureDetector_create(options.fast_threshold, True)
-        self.orb = cv2.ORB_create(edgeThreshold=_ORB_PATCH_PX, patchSize=_ORB_PATCH_PX)
+        # one level: descriptors at the full resolution only (no pyramid built per call)
+        self.orb = cv2.ORB_create(nlevels=1, edgeThreshold=_ORB_PATCH_PX, patchSize=_ORB_PATCH_PX)
         win = (options.klt_window_px, options.klt_window_px)
         criteria = (
             cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS,
@@ -921,11 +943,14 @@ class _FrontEnd:
             new_ids = np.arange(self.xyz.shape[0], self.xyz.shape[0] + sel.size)
             self.xyz = np.vstack([self.xyz, X])
             self.good = np.concatenate([self.good, np.ones(sel.size, bool)])
-            self._add_descriptors(img, self.pts[sel])
             self.ids[sel] = new_ids
             kf.point_ids = np.concatenate([kf.point_ids, new_ids])
             kf.uv = np.vstack([kf.uv, self.birth_uv[sel]])
             n_new += sel.size
+        # one ORB call for all new points (in id order: the groups were appended in turn)
+        new_tracks = np.flatnonzero(self.ids >= self.desc.shape[0])
+        new_tracks = new_tracks[np.argsort(self.ids[new_tracks])]
+        self._add_descriptors(img, self.pts[new_tracks])
         is_map = self.ids >= 0
         self.keyframes.append(_Keyframe(i, R, t, self.ids[is_map].copy(), uv[is_map].copy()))
         corners = self.fast.detect(img)
@@ -1002,21 +1027,24 @@ class _FrontEnd:
             return 0
         xy = cv2.KeyPoint_convert(corners).reshape(-1, 2)
         xy_u = self._undistort(xy)
-        # corners on an existing track are that track
+        # the nearest corners within the radius of each projection (at most _SEARCH_K)
+        dist_px, nearest = cKDTree(xy_u).query(
+            proj, k=_SEARCH_K, distance_upper_bound=o.map_search_radius_px
+        )
+        hit = np.isfinite(dist_px)
+        pair_pt = np.broadcast_to(np.arange(local.size)[:, None], hit.shape)[hit]
+        pair_corner = nearest[hit]
+        if pair_pt.size == 0:
+            return 0
+        # a corner on an existing track is that track
         if self.pts.shape[0]:
-            near, _ = cKDTree(self._undistort(self.pts)).query(xy_u, distance_upper_bound=3.0)
+            near, _ = cKDTree(self._undistort(self.pts)).query(
+                xy_u[pair_corner], distance_upper_bound=3.0
+            )
             free = ~np.isfinite(near)
-        else:
-            free = np.ones(xy.shape[0], bool)
-        corner_idx = np.flatnonzero(free)
-        if corner_idx.size == 0:
-            return 0
-        neighbours = cKDTree(xy_u[corner_idx]).query_ball_point(proj, o.map_search_radius_px)
-        lengths = np.fromiter((len(nb) for nb in neighbours), np.int64, len(neighbours))
-        if lengths.sum() == 0:
-            return 0
-        pair_pt = np.repeat(np.arange(local.size), lengths)
-        pair_corner = corner_idx[np.concatenate([nb for nb in neighbours if nb]).astype(np.int64)]
+            pair_pt, pair_corner = pair_pt[free], pair_corner[free]
+            if pair_pt.size == 0:
+                return 0
         used = np.unique(pair_corner)
         desc, ok = _orb_describe(self.orb, img, xy[used])
         lookup = np.full(xy.shape[0], -1)
@@ -1036,6 +1064,8 @@ class _FrontEnd:
         second = np.where(has_second, dist[np.minimum(first + 1, pair_pt.size - 1)], 256)
         accept = (best <= o.map_search_max_hamming) & (best < o.map_search_ratio * second)
         pts_sel, corner_sel, best = pair_pt[first][accept], pair_corner[first][accept], best[accept]
+        if pts_sel.size == 0:
+            return 0
         # a corner claimed by two map points goes to the closer descriptor
         order = np.lexsort((best, corner_sel))
         pts_sel, corner_sel = pts_sel[order], corner_sel[order]

@@ -101,6 +101,35 @@ def test_orb_descriptors_match_the_same_corner_in_a_shifted_image():
     assert fe._hamming(d0[:1], d1[1:]).item() > 64  # different corners are far apart
 
 
+def test_map_search_finds_untracked_map_points_again_by_descriptor():
+    rng = np.random.default_rng(5)
+    img = np.kron((rng.random((120, 200)) * 255).astype(np.uint8), np.ones((3, 3), np.uint8))
+    h, w = img.shape
+    Kc = np.array([[500.0, 0.0, w / 2], [0.0, 500.0, h / 2], [0.0, 0.0, 1.0]])
+    o = OpenCVOptions(map_search=True)
+    front = fe._FrontEnd(o, Kc, np.zeros(5), np.arange(3.0))
+    xy = cv2.KeyPoint_convert(front.fast.detect(img)).reshape(-1, 2)
+    inside = (np.abs(xy[:, 0] - w / 2) < w / 2 - 40) & (np.abs(xy[:, 1] - h / 2) < h / 2 - 40)
+    xy = xy[inside][::25][:40].astype(np.float64)
+    n = xy.shape[0]
+    front.xyz = 10.0 * np.c_[xy, np.ones(n)] @ np.linalg.inv(Kc).T  # depth 10
+    front.good = np.ones(n, bool)
+    front._add_descriptors(img, xy)
+    front.desc[0] = ~front.desc[0]  # point 0 no longer looks like its corner
+    eye, zero = np.eye(3), np.zeros(3)
+    front.keyframes = [fe._Keyframe(0, eye, zero, np.arange(n), xy.copy())]
+    # the camera moves so that every point shifts by (6, 3) px; the image shifts with it
+    shifted = np.roll(img, (3, 6), axis=(0, 1))
+    t = np.array([6.0, 3.0, 0.0]) * 10.0 / 500.0
+    front.keyframes.append(fe._Keyframe(1, eye, t, np.zeros(0, np.int64), np.zeros((0, 2))))
+    found = front._search_map(shifted, front.fast.detect(shifted), eye, t, 1)
+    assert found >= 0.8 * n
+    assert 0 not in front.ids
+    np.testing.assert_allclose(front.pts, xy[front.ids] + [6.0, 3.0], atol=1.0)
+    np.testing.assert_array_equal(front.keyframes[1].point_ids, front.ids)
+    assert front._search_map(shifted, front.fast.detect(shifted), eye, t, 1) == 0  # all tracked
+
+
 def test_relative_pose_recovers_forward_motion_despite_outliers():
     rng = np.random.default_rng(3)
     n = 1500
@@ -198,8 +227,8 @@ def test_kitti00_excerpt_end_to_end_accuracy_and_scale_consistency(shared_data):
     np.testing.assert_allclose(traj.T_world_cam[0], np.eye(4), atol=1e-9)  # world = first camera
     ref = base.ground_truth.positions_m
     err = ate(base.times_s, traj.positions_m, ref, align="sim3")
-    # measured: 0.30 % of the 84 m path and a scale CV of 0.016 (11 px KLT window; 15 px: 0.30 %,
-    # 0.015; the target is 1 %)
+    # measured: 0.29 % of the 84 m path and a scale CV of 0.012 (11 px KLT window and map search;
+    # 15 px, no search: 0.30 %, 0.015; the target is 1 %)
     assert err.rmse_pct < 0.4
     assert scale_consistency(traj.positions_m, ref) < 0.025
     assert (traj.n_inliers[1:] >= OpenCVOptions().min_pnp_inliers).all()
@@ -217,7 +246,7 @@ def test_synthetic_drive_end_to_end_accuracy_and_scale_consistency(tmp_path):
     assert traj.is_valid.all()
     ref = seq.exact_ground_truth.positions_m
     err = ate(seq.times_s, traj.positions_m, ref, align="sim3")
-    # measured (seed 7, 11 px KLT window): 0.06 % of the 22 m path, scale CV 0.010 (15 px window:
-    # 0.05 %, 0.014)
+    # measured (seed 7, 11 px KLT window, map search): 0.08 % of the 22 m path, scale CV 0.012
+    # (15 px window, no search: 0.05 %, 0.014; over 5 draws of the 300-frame drive 0.09 -> 0.04 %)
     assert err.rmse_pct < 0.1
     assert scale_consistency(traj.positions_m, ref) < 0.045
