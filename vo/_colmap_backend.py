@@ -92,9 +92,10 @@ class ColmapOptions:
     each right (ATE 0.10 % on frames 0-139, 0.18 % on 160-279); the error is their relative pose
     across the turn (refined focal 684 px: the turn 2.6 deg too wide, the scale 2.6 % lower after
     it). In the turn the model keeps 300-370 3-D points per frame instead of 700-900 (frames
-    145-160 give 760-930 SIFT features). Tried against it and not adopted (ATE % on
-    kitti05_f0-299, scale CV, CPU s/frame; baseline in the same session 0.568 %, 0.0097, 0.65 at
-    load 3-6; kitti00_f0-299 0.211 %, kitti_seq2_nielsen 0.168 %): one focal (SIMPLE_PINHOLE,
+    145-160 give 760-930 SIFT features). Upright SIFT (``upright``) brought it to 0.496 %.
+    Tried before that, with oriented SIFT, and not adopted (ATE % on kitti05_f0-299, scale CV,
+    CPU s/frame; baseline in the same session 0.568 %, 0.0097, 0.65 at load 3-6;
+    kitti00_f0-299 0.211 %, kitti_seq2_nielsen 0.168 %): one focal (SIMPLE_PINHOLE,
     f = 684.5) 0.581 %; principal point refined too 0.285 % against 0.293 % on frames 0-199 but
     the chunk [180, 300) then built no usable model (200/300 frames); more global bundle
     adjustments (frames and points ratio 1.05) 0.558 %, 0.80 s; ba_local_num_images 10 / 15
@@ -106,8 +107,8 @@ class ColmapOptions:
     one piece 0.521 % (0.530 % with min_tri_angle_deg 1.0). With the calibrated focal the turn
     comes out right every time (93.2-93.3 deg, ground truth 93.2) but the scale still jumps
     8-9 % in it whatever the features: 2.04 % (peak_threshold 0.004: 2.16 %, max_ratio 0.7:
-    2.41 %, max_error_px 2: 2.08 %; 0.96 % on frames 0-279, the chunk [180, 300) also stretching
-    frames 280-293 2-4x).
+    2.41 %, max_error_px 2: 2.08 %, upright 1.59 %; 0.96 % on frames 0-279, the chunk
+    [180, 300) also stretching frames 280-293 2-4x).
 
     Attributes:
         max_num_features: SIFT features kept per image.
@@ -695,7 +696,7 @@ def _pieces_from_models(
                 change = _focal_change(camera.focal_length_x, camera.focal_length_y, *focal0)
                 degenerate = degenerate or change > max_change
         if degenerate:
-            logger.warning(
+            logger.info(
                 "colmap: %s model %d (%d frames) dropped: focal lengths %s moved by > %.0f %% "
                 "from the calibration",
                 label,
