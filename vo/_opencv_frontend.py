@@ -79,6 +79,27 @@ class FrameStatus(enum.Enum):
 class OpenCVOptions:
     """Settings of the OpenCV front end. Pixel values are at the input resolution.
 
+    How the defaults were measured: one run is one draw of a chaotic process (on the 300-frame
+    KITTI excerpts a 1e-16 change of a rotation or a 1e-9 change of the focal length moves the
+    ATE by 0.1-0.3 points), so options were compared by the mean ATE over 4-5 runs with the focal
+    scaled by 1 + 1e-9 k (`python -m bench.bench_vo --repeats N`). Session of 14 Dec, load 3-5 on
+    the 2 cores, CPU ms per frame without image decoding, before -> after (15 -> 11 px KLT window,
+    map search, the triangulation pre-filter): KITTI 00 0.84 -> 0.67 % (25.6 -> 19.4 ms),
+    05 1.28 -> 1.07 % (28.9 -> 21.6 ms), nielsen 0.71 -> 0.55 % (35.3 -> 27.6 ms), 300-frame
+    generated drive 0.10 -> 0.04 % (scale CV 0.020 -> 0.016). Measured and not kept (means over
+    3-5 runs unless stated): KLT on 2 pyramid levels for tracks with a motion history, the full
+    pyramid for the rest (-3 % CPU, no accuracy change); re-tracking candidates by one KLT step
+    from their birth keyframe image before triangulation (one run each: 00 0.74 -> 0.89 %, 05
+    1.15 -> 1.07 %, nielsen 0.74 -> 0.63 %; the scale creep of 05 unchanged); older keyframes
+    that observe window points as fixed cameras of the bundle adjustment (00 0.84 -> 0.97 %, 05
+    1.29 -> 1.31 %); a new map whenever PnP inliers fall below 80 (one run of 05: five resets in
+    the turn, 2.4 %); map search with Hamming 80 (0.66/1.01/0.54 % against 0.67/1.07/0.55 %,
+    within the spread) or a 12 px radius (0.72/1.14/0.53 %); single runs of ba_window 12 /
+    ba_fixed 6, keyframe_min_tracked 80, max_tracks 1500, fb_threshold_px 0.5 and tighter KLT
+    stopping, all within the spread. KITTI 05 stays above 1 %: its scale grows ~0.5 % per 10
+    frames on the straights and jumps ~5 % in the turn at frames 136-151, where the map falls to
+    60-150 tracked points (see `thin_map_tracks`).
+
     Attributes:
         grid_cell_px: side of the detection grid cells; at most one new corner per empty cell.
         max_tracks: most features tracked at once (map points + candidates).
