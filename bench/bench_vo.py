@@ -19,7 +19,9 @@ Repeats: one run is one draw of a chaotic process. On the 300-frame KITTI excerp
 front end's ATE by 0.1-0.3 points (KITTI 05: 1.15 % for the focal as given, 1.29 +- 0.07 % over
 five draws). `--repeats N` runs each backend N times with the focal length scaled by
 (1 + 1e-9 k), k = 0..N-1, and prints the mean +- standard deviation of ATE and scale CV and the
-median timing; compare options by these means, not by single runs.
+median timing; compare options by these means, not by single runs. Without `--repeats` the
+OpenCV front end runs 5 draws (about 10 s per sequence) and pycolmap one (deterministic for
+given frames, and several minutes per sequence).
 
 Sequences: the three real KITTI excerpts of the shared data and a synthetic drive written by
 `vo.synth` (300 frames, seed 7) into a temporary folder.
@@ -44,6 +46,7 @@ from vo.reconstruct import BACKENDS, _backend
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 REAL = ["kitti00_f0-299", "kitti05_f0-299", "kitti_seq2_nielsen"]
 SYNTH = "synthetic_drive_300"
+DEFAULT_REPEATS = {"opencv": 5, "colmap": 1}
 
 
 class _FocalScaled:
@@ -128,8 +131,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--repeats",
         type=int,
-        default=1,
-        help="runs per backend and sequence, focal scaled by 1 + 1e-9 k (mean +- sd)",
+        default=None,
+        help="runs per backend and sequence, focal scaled by 1 + 1e-9 k (mean +- sd); "
+        f"default per backend {DEFAULT_REPEATS}",
     )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
@@ -150,7 +154,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.frames is not None and args.frames < len(seq):
                 seq = seq.subset(0, args.frames)
             for backend in args.backends:
-                rows.append(_row(name, seq, backend, args.repeats))
+                repeats = args.repeats or DEFAULT_REPEATS.get(backend, 1)
+                rows.append(_row(name, seq, backend, repeats))
     _print_table(rows)
     load_after = os.getloadavg()
     print(
