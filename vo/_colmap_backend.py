@@ -82,10 +82,13 @@ class ColmapOptions:
     cost more and were no more accurate), and an incremental mapper that can initialise on
     forward motion (the global mapper was measured slower and less accurate: 1.13 % against
     1.01 % ATE on kitti00_f0-299 with fixed intrinsics).
-    Measured with the defaults (ATE after Sim(3), % of path; CPU seconds per frame, both cores
-    summed; `bench.bench_vo` at load average 3-5 on 2 cores): kitti_seq2_nielsen 0.17 %, 0.45 s;
-    kitti00_f0-299 0.21 %, 0.63 s; kitti05_f0-299 0.57 % (chunked), 0.71 s. Alone at load ~1-3
-    kitti05_f0-299 took 0.73 s per frame of wall time (extract 0.30, match 0.16, map 0.28).
+    Measured with the defaults (ATE after Sim(3), % of path; scale CV per 100 m; CPU seconds per
+    frame, both cores summed; load average 1.4-4.5 on 2 cores): kitti_seq2_nielsen 0.150 %,
+    0.0053, 0.38 s; kitti00_f0-299 0.202 %, 0.0111, 0.56 s; kitti05_f0-299 0.496 %, 0.0090,
+    0.65 s (extract 0.21, match 0.10, map 0.34; `bench.bench_vo` 0.50 %, 0.85 s/frame wall at
+    load 3.4-4.5); the generated synthetic_drive_300 0.145 %, 0.0152, 0.59 s, 0.52 s/frame wall
+    at load 1.4 (0.128 %, 0.0121 with oriented SIFT: the one sequence upright made worse). With
+    oriented SIFT, alone at load ~1-3, kitti05_f0-299 took 0.73 s per frame of wall time.
     Every run on the same frames gives the same poses (see ``num_threads``, ``mapper_num_threads``).
 
     Where kitti05_f0-299's 0.57 % comes from: the halves on either side of its 94 deg turn are
@@ -120,7 +123,9 @@ class ColmapOptions:
             (a car-mounted camera hardly rolls, so the orientation is only noise, and COLMAP's
             default gives a keypoint up to 2 orientations, duplicating ambiguous ones). On by
             default: measured kitti05_f0-299 0.568 -> 0.496 % ATE (scale CV 0.0097 -> 0.0090),
-            kitti00_f0-299 0.211 -> 0.202 % (CV 0.0112 -> 0.0111), about the same CPU time per
+            kitti00_f0-299 0.211 -> 0.202 % (CV 0.0112 -> 0.0111), kitti_seq2_nielsen
+            0.168 -> 0.150 % (CV 0.0121 -> 0.0053), but the generated synthetic_drive_300
+            0.128 -> 0.145 % (CV 0.0121 -> 0.0152), about the same CPU time per
             frame (kitti05 0.65 s both, kitti00 0.58 -> 0.56 s: extraction 0.25 -> 0.21 and
             matching 0.13 -> 0.10 s with 0.7-1.0x the keypoints, mapping 0.27 -> 0.34 s on
             kitti05). Turn it off for a camera that rolls (hand-held, drones).

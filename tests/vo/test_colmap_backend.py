@@ -280,9 +280,10 @@ def test_kitti_seq2_end_to_end_ate_below_bound(nielsen) -> None:
     v = traj.is_valid
     np.testing.assert_allclose(traj.T_world_cam[0], np.eye(4), atol=1e-9)
     err = ate(traj.times_s[v], traj.positions_m[v], nielsen.ground_truth.positions_m[v])
-    # measured 0.17 % of the 51.8 m path (KITTI 01 highway; 0.61 % with fixed intrinsics)
+    # measured 0.15 % of the 51.8 m path with upright SIFT (0.17 % oriented; KITTI 01 highway;
+    # 0.61 % with fixed intrinsics)
     assert err.rmse_pct < 0.25
-    # measured 0.012 (bench_vo, idle machine)
+    # measured 0.0053 with upright SIFT (0.012 oriented, bench_vo, idle machine)
     assert scale_consistency(traj.positions_m[v], nielsen.ground_truth.positions_m[v]) < 0.03
     assert (traj.n_tracked[v] > 50).all() and (traj.n_inliers[v][1:] > 50).all()
     # forward driving: the camera moves along +z of the first camera
@@ -313,7 +314,8 @@ def test_black_frames_are_invalid_and_bridged(nielsen, tmp_path: Path) -> None:
     assert np.all(np.diff(z[k - 1 : k + 7]) > 0)
     v = traj.is_valid
     err = ate(traj.times_s[v], traj.positions_m[v], seq.ground_truth.positions_m[v])
-    assert err.rmse_pct < 0.3  # measured 0.12 % on the valid frames of this 32-frame excerpt
+    # measured 0.16 % on the valid frames of this 32-frame excerpt (0.12 % with oriented SIFT)
+    assert err.rmse_pct < 0.3
 
 
 # ---------------------------------------------------------------------------------------------
@@ -336,11 +338,12 @@ def test_generated_drive_from_rest_end_to_end(tmp_path: Path) -> None:
     seq = open_sequence(folder)
     traj = run_colmap(seq, ColmapOptions(**FAST))
     assert traj.is_valid.all()
-    assert (traj.n_tracked > 100).all()  # measured >= 257
+    assert (traj.n_tracked > 100).all()  # measured >= 268 (upright SIFT; >= 257 oriented)
     np.testing.assert_allclose(traj.T_world_cam[0], np.eye(4), atol=1e-9)
     ref = seq.exact_ground_truth.positions_m
     err = ate(seq.times_s, traj.positions_m, ref, align="sim3")
-    # measured in 3 fresh processes (generator version 2, seed 7), identical poses each time:
-    # 0.042 % of the 10.1 m path, scale CV 0.0085, 38-41 CPU s (about 35 s on 2 idle cores)
+    # measured with oriented SIFT in 3 fresh processes (generator version 2, seed 7), identical
+    # poses each time: 0.042 % of the 10.1 m path, scale CV 0.0085, 38-41 CPU s (about 35 s on 2
+    # idle cores); with upright SIFT 0.045 %, CV 0.0108
     assert err.rmse_pct < 0.1
     assert scale_consistency(traj.positions_m, ref) < 0.02
