@@ -87,8 +87,10 @@ class ColmapOptions:
     0.0053, 0.38 s; kitti00_f0-299 0.202 %, 0.0111, 0.56 s; kitti05_f0-299 0.496 %, 0.0090,
     0.65 s (extract 0.21, match 0.10, map 0.34; `bench.bench_vo` 0.50 %, 0.85 s/frame wall at
     load 3.4-4.5); the generated synthetic_drive_300 0.145 %, 0.0152, 0.59 s, 0.52 s/frame wall
-    at load 1.4 (0.128 %, 0.0121 with oriented SIFT: the one sequence upright made worse). With
-    oriented SIFT, alone at load ~1-3, kitti05_f0-299 took 0.73 s per frame of wall time.
+    at load 1.4 (0.128 %, 0.0121 with oriented SIFT: the one sequence upright made worse).
+    Alone (load 0.6 -> 2.2, this run's own two threads), kitti05_f0-299 took 0.477 s per frame
+    of wall time (extract 0.11, match 0.06, map 0.31), 0.574 CPU s; with oriented SIFT right
+    after, 0.473 s (0.19, 0.07, 0.22), 0.554 CPU s.
     Every run on the same frames gives the same poses (see ``num_threads``, ``mapper_num_threads``).
 
     Where kitti05_f0-299's 0.57 % comes from: the halves on either side of its 94 deg turn are
