@@ -384,7 +384,6 @@ def _relative_pose(
 
 _ORB_PATCH_PX = 31
 _SEARCH_K = 4  # corners compared per projected map point
-_POPCOUNT = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1).sum(axis=1)
 
 
 def _orb_describe(orb: cv2.ORB, img: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -410,7 +409,7 @@ def _orb_describe(orb: cv2.ORB, img: np.ndarray, xy: np.ndarray) -> tuple[np.nda
 
 def _hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise Hamming distances of binary descriptors a, b (M, 32) uint8 -> (M,) bits."""
-    return _POPCOUNT[np.bitwise_xor(a, b)].sum(axis=1)
+    return np.bitwise_count(np.bitwise_xor(a, b)).sum(axis=1, dtype=np.int64)
 
 
 def _invert(R: np.ndarray, t: np.ndarray) -> np.ndarray:
