@@ -713,7 +713,7 @@ class MFType:
         out = self.canonical(params)
         floor = torch.finfo(out.dtype).tiny ** 0.5
         is_width, is_positive = _role_columns(self.roles, out.device)
-        if bool(is_positive.any()):  # structural (no sync): the roles are fixed per type
+        if any(r in (ParamRole.WIDTH, ParamRole.POSITIVE) for r in self.roles):
             out = torch.where(is_width, out.abs(), out)
             out = torch.where(is_positive, out.clamp(min=floor), out)
         for start, stop in _ordered_runs(self.roles):
