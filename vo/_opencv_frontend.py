@@ -597,12 +597,8 @@ class _FrontEnd:
         )
         self.klt = {"winSize": win, "maxLevel": options.klt_levels, "criteria": criteria}
         self.state = TrackingState.NO_REFERENCE
-        # map
-        self.xyz = np.zeros((0, 3))
-        self.good = np.zeros(0, bool)
-        self.desc = np.zeros((0, 32), np.uint8)  # ORB descriptor of each map point (map_search)
-        self.has_desc = np.zeros(0, bool)
         self.keyframes: list[_Keyframe] = []
+        self._clear_map()
         # tracks: pixel (raw, for KLT), map id (-1 = candidate), birth keyframe, birth pixel
         self.pts = np.zeros((0, 2), np.float32)
         self.ids = np.zeros(0, np.int64)
@@ -744,14 +740,18 @@ class _FrontEnd:
 
     # -- initialisation -------------------------------------------------------------------------
 
+    def _clear_map(self) -> None:
+        """An empty map: points, their flags and ORB descriptors (map_search), keyframes."""
+        self.xyz = np.zeros((0, 3))
+        self.good = np.zeros(0, bool)
+        self.desc = np.zeros((0, 32), np.uint8)  # ORB descriptor of each map point
+        self.has_desc = np.zeros(0, bool)
+        self.keyframes = []
+
     def start_reference(self, i: int, img: np.ndarray) -> None:
         """Choose frame i as the reference of a new two-view initialisation."""
         self.state = TrackingState.INITIALISING
-        self.xyz = np.zeros((0, 3))
-        self.good = np.zeros(0, bool)
-        self.desc = np.zeros((0, 32), np.uint8)
-        self.has_desc = np.zeros(0, bool)
-        self.keyframes = []
+        self._clear_map()
         self.ref_frame = i
         self.pts = self._detect(img, np.zeros((0, 2), np.float32))
         n = self.pts.shape[0]
