@@ -21,6 +21,10 @@ Pipeline per frame (the backend ``"opencv"`` of `vo.reconstruct.BACKENDS`):
    window that are no longer tracked are searched for again (`OpenCVOptions.map_search`): each is
    projected with the keyframe pose and its ORB descriptor, stored when it was triangulated, is
    matched against the keyframe's FAST corners near the projection; a match tracks it again.
+   After it, the map is rescaled so that the camera's height above the road plane (fitted to
+   the tracked map points below the camera) stays at its value of the first keyframes
+   (`OpenCVOptions.ground_scale`): the scale of a monocular map creeps, the height of a camera
+   fixed on a vehicle does not.
 6. Tracking loss (too few PnP inliers): the map is dropped and the front end re-initialises. The
    new map is anchored at a constant-velocity extrapolation of the last tracked pose, and its scale
    is set so that the speed of the old map (VO units per second over the last tracked steps) is
@@ -98,7 +102,8 @@ class OpenCVOptions:
     ba_fixed 6, keyframe_min_tracked 80, max_tracks 1500, fb_threshold_px 0.5 and tighter KLT
     stopping, all within the spread. KITTI 05 stays above 1 %: its scale grows ~0.5 % per 10
     frames on the straights and jumps ~5 % in the turn at frames 136-151, where the map falls to
-    60-150 tracked points (see `thin_map_tracks`).
+    60-150 tracked points (see `thin_map_tracks`). The camera-height hold (`ground_scale`, the
+    default since) removes that creep: KITTI 05 0.20 %.
 
     Attributes:
         grid_cell_px: side of the detection grid cells; at most one new corner per empty cell.
@@ -165,6 +170,29 @@ class OpenCVOptions:
             runs (CV 0.015 -> 0.016). With the 15 px window: 0.84/1.29/0.71 -> 0.73/1.24/0.47 %.
             The default. A first version called ORB once per birth keyframe with an 8-level
             pyramid and gathered neighbours in Python lists (+6 ms per frame on KITTI 05).
+        ground_scale: hold the camera height above the road constant in map units (a camera
+            fixed on a car or a robot; turn it off for a hand-held one): at each keyframe the
+            road plane is fitted to the tracked map points below the camera (`_ground_height`),
+            the median of the first `ground_window` heights is the reference, and the map is
+            rescaled about the keyframe by reference / median of the last `ground_window`
+            heights, at most `ground_max_step` per keyframe. The output scale stays arbitrary
+            (the first map's); only its drift is removed. Measured (means over 5 draws, 14 Dec,
+            load ~2), off -> on: KITTI 00 0.67 -> 0.33 % (scale CV 0.019 -> 0.017), 05 1.04 ->
+            0.20 % (0.016 -> 0.013; step-length ratio last/first 50 steps 1.17 -> 1.00),
+            nielsen 0.55 -> 0.55 % (the highway's road is seldom tracked), 300-frame generated
+            drive 0.04 -> 0.12 % (0.016 -> 0.019: no drift to remove, the heights' noise
+            remains), 2000-frame drive 0.14 -> 0.08 % over 3 (0.017 -> 0.018). Without the
+            lateral limit the kerbs and parked cars bias the plane (KITTI 00/05 0.35/0.27 %,
+            scale CV 0.022/0.028 with a 0.5 % step); a 2 % step lets the scale oscillate
+            (0.43/0.42 %, CV 0.032/0.025); a 9-keyframe median is too noisy (0.60/0.36 %).
+        ground_window: keyframes of the reference and of the running median height.
+        ground_min_points: fewest road-plane inliers of a height measurement.
+        ground_min_depression_deg: smallest angle below the optical axis of a road point (the
+            points near the horizon are far and their depths uncertain).
+        ground_max_tilt_deg: largest angle between the road's normal and the camera's y axis.
+        ground_max_lateral_ratio: road points lie within this many camera heights sideways.
+        ground_inlier_ratio: road-plane inlier distance, as a share of the camera height.
+        ground_max_step: largest rescaling of one keyframe, as a share (0.0025 = 0.25 %).
         min_texture_std: a frame whose gray-level standard deviation is below this is blank.
         duplicate_max_diff: a frame whose mean absolute difference to the previous good frame is
             below this (gray levels) is a duplicate.
@@ -208,6 +236,14 @@ class OpenCVOptions:
     map_search_radius_px: float = 8.0
     map_search_max_hamming: int = 64
     map_search_ratio: float = 0.8
+    ground_scale: bool = True
+    ground_window: int = 15
+    ground_min_points: int = 12
+    ground_min_depression_deg: float = 3.0
+    ground_max_tilt_deg: float = 15.0
+    ground_max_lateral_ratio: float = 2.5
+    ground_inlier_ratio: float = 0.05
+    ground_max_step: float = 0.0025
     min_texture_std: float = 4.0
     duplicate_max_diff: float = 0.5
     num_threads: int = 1
@@ -241,12 +277,19 @@ class OpenCVOptions:
             "map_search_radius_px",
             "map_search_max_hamming",
             "map_search_ratio",
+            "ground_window",
+            "ground_min_points",
+            "ground_max_lateral_ratio",
+            "ground_inlier_ratio",
+            "ground_max_step",
             "num_threads",
         ]
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"OpenCVOptions.{name}: must be > 0, got {getattr(self, name)}")
-        for name in ("init_min_parallax_deg", "min_parallax_deg", "wide_parallax_deg"):
+        angles = ("init_min_parallax_deg", "min_parallax_deg", "wide_parallax_deg")
+        angles += ("ground_min_depression_deg", "ground_max_tilt_deg")
+        for name in angles:
             if not 0.0 <= getattr(self, name) < 90.0:
                 raise ValueError(
                     f"OpenCVOptions.{name}: must be in [0, 90) degrees, got {getattr(self, name)}"
@@ -358,6 +401,71 @@ def _accept_triangulated(
         narrow = np.flatnonzero(ok & ~accept)
         accept[narrow[np.argsort(cos[narrow], kind="stable")[:room]]] = True
     return accept
+
+
+_GROUND_SAMPLES = 64  # RANSAC plane hypotheses per keyframe
+
+
+def _ground_height(
+    Xc: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    min_points: int,
+    min_depression_deg: float,
+    max_tilt_deg: float,
+    max_lateral_ratio: float,
+    inlier_ratio: float,
+) -> float | None:
+    """Height of the camera above the ground plane seen in the map points, in map units.
+
+    The ground candidates are the points at least `min_depression_deg` below the optical axis
+    (camera y points down) and within `max_lateral_ratio` x their median height of it sideways
+    (the road ahead, not the kerbs, parked cars and facades beside it); a RANSAC plane whose
+    normal lies within `max_tilt_deg` of the camera's y axis, with inliers within
+    `inlier_ratio` x their median height, is refitted by least squares
+    on its inliers; its distance from the camera centre is the height.
+
+    Args:
+        Xc: (M, 3) map points in the camera frame (x right, y down, z forward).
+        rng: random numbers of the plane samples.
+        min_points: fewest plane inliers of a measurement.
+        min_depression_deg: smallest angle below the optical axis of a ground candidate.
+        max_tilt_deg: largest angle between the plane normal and the camera's y axis.
+        max_lateral_ratio: largest sideways offset of a candidate over the candidates' median
+            height below the camera.
+        inlier_ratio: inlier distance over the candidates' median height.
+
+    Returns:
+        The height, or None without a plane of `min_points` inliers.
+    """
+    below = (Xc[:, 2] > 0) & (Xc[:, 1] > np.tan(np.deg2rad(min_depression_deg)) * Xc[:, 2])
+    P = Xc[below]
+    if P.shape[0] < min_points:
+        return None
+    P = P[np.abs(P[:, 0]) < max_lateral_ratio * float(np.median(P[:, 1]))]
+    if P.shape[0] < min_points:
+        return None
+    threshold = inlier_ratio * float(np.median(P[:, 1]))
+    sample = P[rng.integers(0, P.shape[0], size=(_GROUND_SAMPLES, 3))]  # (S, 3 points, 3)
+    normal = np.cross(sample[:, 1] - sample[:, 0], sample[:, 2] - sample[:, 0])
+    length = np.linalg.norm(normal, axis=1)
+    normal = normal / np.maximum(length, 1e-300)[:, None] * np.sign(normal[:, 1:2] + 1e-300)
+    usable = (length > 0) & (normal[:, 1] > np.cos(np.deg2rad(max_tilt_deg)))
+    if not usable.any():
+        return None
+    normal, sample = normal[usable], sample[usable]
+    offset = np.einsum("si,si->s", normal, sample[:, 0])
+    inliers = np.abs(P @ normal.T - offset) < threshold  # (M, S)
+    best = int(np.argmax(inliers.sum(axis=0)))
+    Q = P[inliers[:, best]]
+    if Q.shape[0] < min_points:
+        return None
+    centre = Q.mean(axis=0)
+    n = np.linalg.svd(Q - centre, full_matrices=False)[2][2]
+    n = n if n[1] > 0 else -n
+    if n[1] < np.cos(np.deg2rad(max_tilt_deg)):
+        return None
+    return float(centre @ n)
 
 
 def _relative_pose(
@@ -619,6 +727,11 @@ class _FrontEnd:
         # motion prior of a re-initialisation: (R_cw, centre, time, velocity) of the last tracked
         # frame; None for the first map (world = reference camera, unit baseline)
         self.prior: tuple[np.ndarray, np.ndarray, float, np.ndarray] | None = None
+        # ground_scale: camera heights measured at the last keyframes (current map units) and the
+        # reference height that the scale is held to (None until `ground_window` measurements)
+        self.ground_heights: list[float] = []
+        self.ground_ref: float | None = None
+        self.ground_rng = np.random.default_rng(options.seed)
 
     # -- features -------------------------------------------------------------------------------
 
@@ -796,6 +909,7 @@ class _FrontEnd:
         # Anchor: reference camera pose in the world and the scale of the new map.
         if self.prior is None:
             R0, t0, scale = np.eye(3), np.zeros(3), 1.0
+            self.ground_heights, self.ground_ref = [], None  # a new, unrelated scale
         else:
             R0, c_last, t_last, velocity = self.prior
             c_ref = c_last + velocity * (times_s[self.ref_frame] - t_last)
@@ -982,6 +1096,8 @@ class _FrontEnd:
             R, t = kf.R, kf.t
             bad = (self.ids >= 0) & ~self.good[np.maximum(self.ids, 0)]
             self._keep(~bad)
+        if o.ground_scale:
+            self._hold_ground_height(R, t)
         # 3. refill the grid with new candidates born at this keyframe
         self._add_candidates(img, kf_index, corners)
         self.frames_since_kf = 0
@@ -996,6 +1112,47 @@ class _FrontEnd:
             self.ids.shape[0],
         )
         return R, t
+
+    def _hold_ground_height(self, R: np.ndarray, t: np.ndarray) -> None:
+        """Rescale the map about the keyframe (R, t) so that its camera height stays constant.
+
+        The height above the road (`_ground_height` of the tracked map points) is measured at each
+        keyframe; the median of the first `ground_window` measurements is the reference; after
+        that, the map (points, keyframes, motion model) is scaled about the camera centre by
+        reference / median of the last `ground_window` measurements, at most `ground_max_step`
+        per keyframe, and the stored measurements with it. (The motion model is re-measured at
+        the next frame; its one-frame lag only moves KLT's first guess.)
+        """
+        o = self.o
+        ids = self.ids[self.ids >= 0]
+        ids = ids[self.good[ids]]
+        height = _ground_height(
+            self.xyz[ids] @ R.T + t,
+            self.ground_rng,
+            min_points=o.ground_min_points,
+            min_depression_deg=o.ground_min_depression_deg,
+            max_tilt_deg=o.ground_max_tilt_deg,
+            max_lateral_ratio=o.ground_max_lateral_ratio,
+            inlier_ratio=o.ground_inlier_ratio,
+        )
+        if height is None:
+            return
+        self.ground_heights = [*self.ground_heights[-(o.ground_window - 1) :], height]
+        if len(self.ground_heights) < o.ground_window:
+            return
+        if self.ground_ref is None:
+            self.ground_ref = float(np.median(self.ground_heights))
+            return
+        ratio = self.ground_ref / float(np.median(self.ground_heights))
+        c = float(np.clip(ratio, 1.0 - o.ground_max_step, 1.0 + o.ground_max_step))
+        centre = -R.T @ t
+        self.xyz = centre + c * (self.xyz - centre)
+        for kf in self.keyframes:
+            kf.t = -kf.R @ (centre + c * (-kf.R.T @ kf.t - centre))
+        self.ground_heights = [c * h for h in self.ground_heights]
+        logger.debug(
+            "ground height %.4g (reference %.4g): map scaled by %.4f", height, self.ground_ref, c
+        )
 
     def _add_descriptors(self, img: np.ndarray, xy: np.ndarray) -> None:
         """Append the ORB descriptors at raw pixels `xy` (M, 2) of `img` for M new map points."""

@@ -160,6 +160,42 @@ def test_bridge_interpolates_invalid_frames_and_holds_the_ends():
     np.testing.assert_allclose(out[:, :3, :3], np.tile(np.eye(3), (6, 1, 1)), atol=1e-12)
 
 
+_GROUND = {
+    "min_points": 12,
+    "min_depression_deg": 3.0,
+    "max_tilt_deg": 15.0,
+    "max_lateral_ratio": 2.5,
+    "inlier_ratio": 0.05,
+}
+
+
+def _pitched(X: np.ndarray, pitch_deg: float) -> np.ndarray:
+    """Points of a level camera (x right, y down, z forward) seen by one pitched down."""
+    a = np.deg2rad(pitch_deg)
+    Rx = np.array([[1, 0, 0], [0, np.cos(a), np.sin(a)], [0, -np.sin(a), np.cos(a)]])
+    return X @ Rx.T
+
+
+def test_ground_height_fits_the_road_through_pitch_and_clutter():
+    rng = np.random.default_rng(3)
+    road = np.c_[rng.uniform(-3, 3, 60), np.full(60, 1.65), rng.uniform(4, 30, 60)]
+    kerb = np.c_[rng.uniform(5, 7, 30), np.full(30, 1.5), rng.uniform(4, 30, 30)]  # beside it
+    car = np.c_[rng.uniform(-1, 1, 25), rng.uniform(0.3, 1.35, 25), np.full(25, 12.0)]  # ahead
+    sky = np.c_[rng.uniform(-20, 20, 40), rng.uniform(-10, 0, 40), rng.uniform(10, 80, 40)]
+    Xc = _pitched(np.vstack([road, kerb, car, sky]), 2.0)
+    for scale in (1.0, 0.01):  # map units are arbitrary
+        height = fe._ground_height(scale * Xc, np.random.default_rng(0), **_GROUND)
+        assert height == pytest.approx(1.65 * scale, rel=1e-9)
+
+
+def test_ground_height_is_none_without_a_road():
+    rng = np.random.default_rng(4)
+    wall = np.c_[rng.uniform(-3, 3, 80), rng.uniform(0.5, 1.6, 80), np.full(80, 6.0)]
+    assert fe._ground_height(wall, rng, **_GROUND) is None  # below the camera, but upright
+    road = np.c_[rng.uniform(-3, 3, 8), np.full(8, 1.65), rng.uniform(4, 30, 8)]
+    assert fe._ground_height(road, rng, **_GROUND) is None  # too few points
+
+
 def test_blank_and_duplicate_frames_are_detected():
     rng = np.random.default_rng(0)
     img = rng.integers(0, 255, (64, 80), dtype=np.uint8)
@@ -179,6 +215,9 @@ def test_blank_and_duplicate_frames_are_detected():
         ("min_parallax_deg", -1.0, "min_parallax_deg"),
         ("init_min_parallax_deg", 90.0, "init_min_parallax_deg"),
         ("wide_parallax_deg", 2.0, "wide_parallax_deg"),
+        ("ground_window", 0, "ground_window"),
+        ("ground_max_tilt_deg", 90.0, "ground_max_tilt_deg"),
+        ("ground_max_step", 0.0, "ground_max_step"),
     ],
 )
 def test_options_reject_invalid_values(field, value, match):
@@ -232,6 +271,25 @@ def test_kitti00_excerpt_end_to_end_accuracy_and_scale_consistency(shared_data):
     assert err.rmse_pct < 0.4
     assert scale_consistency(traj.positions_m, ref) < 0.025
     assert (traj.n_inliers[1:] >= OpenCVOptions().min_pnp_inliers).all()
+
+
+@pytest.mark.slow
+def test_kitti05_excerpt_holds_its_scale_by_the_camera_height(shared_data):
+    from vo.datasets import open_sequence
+    from vo.metrics import align_positions, ate
+
+    base = open_sequence(shared_data / "kitti05_f0-299")
+    traj = run_opencv(BlindSequence(base), OpenCVOptions(show_progress=False))
+    assert traj.is_valid.all()
+    ref = base.ground_truth.positions_m
+    aligned, _ = align_positions(traj.positions_m, ref, align="sim3")
+    ratio = np.linalg.norm(np.diff(aligned, axis=0), axis=1)
+    ratio /= np.linalg.norm(np.diff(ref, axis=0), axis=1)
+    # measured over 5 draws (focal x (1 + 1e-9 k)): ATE 0.13-0.25 % of the 231 m path and a
+    # step-length ratio last 50 / first 50 steps of 0.98-1.01; without ground_scale 0.98-1.16 %
+    # and 1.16-1.18 (the scale creeps)
+    assert ate(base.times_s, traj.positions_m, ref, align="sim3").rmse_pct < 0.4
+    assert np.median(ratio[-50:]) / np.median(ratio[:50]) == pytest.approx(1.0, abs=0.05)
 
 
 @pytest.mark.slow
