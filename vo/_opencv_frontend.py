@@ -51,6 +51,7 @@ from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
+from vo._ground import ground_height
 from vo.errors import ReconstructionError
 from vo.reconstruct import VoTrajectory, bridge_invalid_poses
 
@@ -170,21 +171,21 @@ class OpenCVOptions:
             runs (CV 0.015 -> 0.016). With the 15 px window: 0.84/1.29/0.71 -> 0.73/1.24/0.47 %.
             The default. A first version called ORB once per birth keyframe with an 8-level
             pyramid and gathered neighbours in Python lists (+6 ms per frame on KITTI 05).
-        ground_scale: hold the camera height above the road constant in map units (a camera
-            fixed on a car or a robot; turn it off for a hand-held one): at each keyframe the
-            road plane is fitted to the tracked map points below the camera (`_ground_height`),
-            the median of the first `ground_window` heights is the reference, and the map is
-            rescaled about the keyframe by reference / median of the last `ground_window`
-            heights, at most `ground_max_step` per keyframe. The output scale stays arbitrary
-            (the first map's); only its drift is removed. Measured (means over 5 draws, 14 Dec,
-            load ~2), off -> on: KITTI 00 0.67 -> 0.33 % (scale CV 0.019 -> 0.017), 05 1.04 ->
-            0.20 % (0.016 -> 0.013; step-length ratio last/first 50 steps 1.17 -> 1.00),
-            nielsen 0.55 -> 0.55 % (the highway's road is seldom tracked), 300-frame generated
-            drive 0.04 -> 0.12 % (0.016 -> 0.019: no drift to remove, the heights' noise
-            remains), 2000-frame drive 0.14 -> 0.08 % over 3 (0.017 -> 0.018). Without the
-            lateral limit the kerbs and parked cars bias the plane (KITTI 00/05 0.35/0.27 %,
-            scale CV 0.022/0.028 with a 0.5 % step); a 2 % step lets the scale oscillate
-            (0.43/0.42 %, CV 0.032/0.025); a 9-keyframe median is too noisy (0.60/0.36 %).
+        ground_scale: hold the camera height above the road constant in map units (a camera fixed on
+            a car or a robot; turn it off for a hand-held one): at each keyframe the road plane is
+            fitted to the tracked map points below the camera (`vo._ground.ground_height`), the
+            median of the first `ground_window` heights is the reference, and the map is rescaled
+            about the keyframe by reference / median of the last `ground_window` heights, at most
+            `ground_max_step` per keyframe. The output scale stays arbitrary (the first map's); only
+            its drift is removed. Measured (means over 5 draws, 14 Dec, load ~2), off -> on: KITTI
+            00 0.67 -> 0.33 % (scale CV 0.019 -> 0.017), 05 1.04 -> 0.20 % (0.016 -> 0.013;
+            step-length ratio last/first 50 steps 1.17 -> 1.00), nielsen 0.55 -> 0.55 % (the
+            highway's road is seldom tracked), 300-frame generated drive 0.04 -> 0.12 % (0.016 ->
+            0.019: no drift to remove, the heights' noise remains), 2000-frame drive 0.14 -> 0.08 %
+            over 3 (0.017 -> 0.018). Without the lateral limit the kerbs and parked cars bias the
+            plane (KITTI 00/05 0.35/0.27 %, scale CV 0.022/0.028 with a 0.5 % step); a 2 % step lets
+            the scale oscillate (0.43/0.42 %, CV 0.032/0.025); a 9-keyframe median is too noisy
+            (0.60/0.36 %).
         ground_window: keyframes of the reference and of the running median height.
         ground_min_points: fewest road-plane inliers of a height measurement.
         ground_min_depression_deg: smallest angle below the optical axis of a road point (the
@@ -401,71 +402,6 @@ def _accept_triangulated(
         narrow = np.flatnonzero(ok & ~accept)
         accept[narrow[np.argsort(cos[narrow], kind="stable")[:room]]] = True
     return accept
-
-
-_GROUND_SAMPLES = 64  # RANSAC plane hypotheses per keyframe
-
-
-def _ground_height(
-    Xc: np.ndarray,
-    rng: np.random.Generator,
-    *,
-    min_points: int,
-    min_depression_deg: float,
-    max_tilt_deg: float,
-    max_lateral_ratio: float,
-    inlier_ratio: float,
-) -> float | None:
-    """Height of the camera above the ground plane seen in the map points, in map units.
-
-    The ground candidates are the points at least `min_depression_deg` below the optical axis
-    (camera y points down) and within `max_lateral_ratio` x their median height of it sideways
-    (the road ahead, not the kerbs, parked cars and facades beside it); a RANSAC plane whose
-    normal lies within `max_tilt_deg` of the camera's y axis, with inliers within
-    `inlier_ratio` x their median height, is refitted by least squares
-    on its inliers; its distance from the camera centre is the height.
-
-    Args:
-        Xc: (M, 3) map points in the camera frame (x right, y down, z forward).
-        rng: random numbers of the plane samples.
-        min_points: fewest plane inliers of a measurement.
-        min_depression_deg: smallest angle below the optical axis of a ground candidate.
-        max_tilt_deg: largest angle between the plane normal and the camera's y axis.
-        max_lateral_ratio: largest sideways offset of a candidate over the candidates' median
-            height below the camera.
-        inlier_ratio: inlier distance over the candidates' median height.
-
-    Returns:
-        The height, or None without a plane of `min_points` inliers.
-    """
-    below = (Xc[:, 2] > 0) & (Xc[:, 1] > np.tan(np.deg2rad(min_depression_deg)) * Xc[:, 2])
-    P = Xc[below]
-    if P.shape[0] < min_points:
-        return None
-    P = P[np.abs(P[:, 0]) < max_lateral_ratio * float(np.median(P[:, 1]))]
-    if P.shape[0] < min_points:
-        return None
-    threshold = inlier_ratio * float(np.median(P[:, 1]))
-    sample = P[rng.integers(0, P.shape[0], size=(_GROUND_SAMPLES, 3))]  # (S, 3 points, 3)
-    normal = np.cross(sample[:, 1] - sample[:, 0], sample[:, 2] - sample[:, 0])
-    length = np.linalg.norm(normal, axis=1)
-    normal = normal / np.maximum(length, 1e-300)[:, None] * np.sign(normal[:, 1:2] + 1e-300)
-    usable = (length > 0) & (normal[:, 1] > np.cos(np.deg2rad(max_tilt_deg)))
-    if not usable.any():
-        return None
-    normal, sample = normal[usable], sample[usable]
-    offset = np.einsum("si,si->s", normal, sample[:, 0])
-    inliers = np.abs(P @ normal.T - offset) < threshold  # (M, S)
-    best = int(np.argmax(inliers.sum(axis=0)))
-    Q = P[inliers[:, best]]
-    if Q.shape[0] < min_points:
-        return None
-    centre = Q.mean(axis=0)
-    n = np.linalg.svd(Q - centre, full_matrices=False)[2][2]
-    n = n if n[1] > 0 else -n
-    if n[1] < np.cos(np.deg2rad(max_tilt_deg)):
-        return None
-    return float(centre @ n)
 
 
 def _relative_pose(
@@ -1116,7 +1052,7 @@ class _FrontEnd:
     def _hold_ground_height(self, R: np.ndarray, t: np.ndarray) -> None:
         """Rescale the map about the keyframe (R, t) so that its camera height stays constant.
 
-        The height above the road (`_ground_height` of the tracked map points) is measured at each
+        The height above the road (`ground_height` of the tracked map points) is measured at each
         keyframe; the median of the first `ground_window` measurements is the reference; after
         that, the map (points, keyframes, motion model) is scaled about the camera centre by
         reference / median of the last `ground_window` measurements, at most `ground_max_step`
@@ -1126,7 +1062,7 @@ class _FrontEnd:
         o = self.o
         ids = self.ids[self.ids >= 0]
         ids = ids[self.good[ids]]
-        height = _ground_height(
+        height = ground_height(
             self.xyz[ids] @ R.T + t,
             self.ground_rng,
             min_points=o.ground_min_points,
