@@ -104,7 +104,7 @@ class OpenCVOptions:
     stopping, all within the spread. KITTI 05 stays above 1 %: its scale grows ~0.5 % per 10
     frames on the straights and jumps ~5 % in the turn at frames 136-151, where the map falls to
     60-150 tracked points (see `thin_map_tracks`). The camera-height hold (`ground_scale`, the
-    default since) removes that creep: KITTI 05 0.20 %.
+    default since) removes that creep: KITTI 05 0.25 %.
 
     Attributes:
         grid_cell_px: side of the detection grid cells; at most one new corner per empty cell.
@@ -177,15 +177,17 @@ class OpenCVOptions:
             median of the first `ground_window` heights is the reference, and the map is rescaled
             about the keyframe by reference / median of the last `ground_window` heights, at most
             `ground_max_step` per keyframe. The output scale stays arbitrary (the first map's); only
-            its drift is removed. Measured (means over 5 draws, 14 Dec, load ~2), off -> on: KITTI
-            00 0.67 -> 0.33 % (scale CV 0.019 -> 0.017), 05 1.04 -> 0.20 % (0.016 -> 0.013;
-            step-length ratio last/first 50 steps 1.17 -> 1.00), nielsen 0.55 -> 0.55 % (the
-            highway's road is seldom tracked), 300-frame generated drive 0.04 -> 0.12 % (0.016 ->
-            0.019: no drift to remove, the heights' noise remains), 2000-frame drive 0.14 -> 0.08 %
-            over 3 (0.017 -> 0.018). Without the lateral limit the kerbs and parked cars bias the
-            plane (KITTI 00/05 0.35/0.27 %, scale CV 0.022/0.028 with a 0.5 % step); a 2 % step lets
-            the scale oscillate (0.43/0.42 %, CV 0.032/0.025); a 9-keyframe median is too noisy
-            (0.60/0.36 %).
+            its drift is removed. Measured (means over 3 draws, 5 for KITTI 05; 14 Dec, load 3-5),
+            off -> on: KITTI 00 0.67 -> 0.33 % (scale CV 0.019 -> 0.019), 05 1.04 -> 0.25 % (0.016
+            -> 0.014; step-length ratio last/first 50 steps 1.17 -> 1.01), nielsen 0.55 -> 0.55 %
+            (no correction: the highway's road is seldom tracked), 300-frame generated drive 0.044
+            -> 0.046 % (0.016 -> 0.016; no drift to remove), 2000-frame drive (seed 0) 0.14 -> 0.08
+            % (0.017 -> 0.017); the default 2000-frame drive of `make run`: ANFIS test MAE 1.55 ->
+            1.29 %. Other settings (00/05 ATE, CV): a 15-keyframe median 0.33/0.20 % but noisier (CV
+            0.017/0.013 on KITTI, 0.016 -> 0.019 on the generated drives, ANFIS 1.69 %); 35
+            keyframes 0.38/0.34 %; steps of 0.15 % 0.40/0.40 %, of 0.1 % 0.48/0.51 % (too slow for
+            the creep; CV 0.014/0.010); without the lateral limit the kerbs and parked cars bias the
+            plane; a 2 % step lets the scale oscillate by +-4 % over ~100 frames.
         ground_window: keyframes of the reference and of the running median height.
         ground_min_points: fewest road-plane inliers of a height measurement.
         ground_min_depression_deg: smallest angle below the optical axis of a road point (the
@@ -238,7 +240,7 @@ class OpenCVOptions:
     map_search_max_hamming: int = 64
     map_search_ratio: float = 0.8
     ground_scale: bool = True
-    ground_window: int = 15
+    ground_window: int = 25
     ground_min_points: int = 12
     ground_min_depression_deg: float = 3.0
     ground_max_tilt_deg: float = 15.0
