@@ -1,8 +1,9 @@
 """Monocular VO backends side by side: accuracy, scale consistency and speed per sequence.
 
 `python -m bench.bench_vo [--backends opencv colmap] [--sequences NAME ...] [--frames N]
-[--repeats N]` prints one table. Per sequence and backend (each run through
-`vo.reconstruct(cache=False)`):
+[--repeats N] [--option NAME=VALUE ...]` prints one table; ``--option`` sets a field of the
+options dataclass of every backend that has it (e.g. ``--option ground_scale=false``). Per
+sequence and backend (each run through `vo.reconstruct(cache=False)`):
 
 - valid: frames tracked / registered;
 - ATE %: evo APE (translation) RMSE after Sim(3) alignment on the valid frames, in % of the
@@ -64,12 +65,48 @@ class _FocalScaled:
         return getattr(self._base, name)
 
 
-def _row(name: str, seq, backend: str, repeats: int = 1) -> list[str]:
+def _parse_options(pairs: list[str]) -> dict[str, str]:
+    """``NAME=VALUE`` strings -> {NAME: VALUE}; a pair without ``=`` is named in the error."""
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or not name:
+            raise SystemExit(f"--option {pair!r}: expected NAME=VALUE")
+        out[name] = value
+    return out
+
+
+def _with_options(options, overrides: dict[str, str]):
+    """`options` with the `overrides` it has a field for, each parsed as that field's type."""
+    fields = {f.name: f for f in dataclasses.fields(options)}
+    changes = {}
+    for name, text in overrides.items():
+        if name not in fields:
+            continue
+        current = getattr(options, name)
+        if isinstance(current, bool):
+            if text.lower() not in ("true", "false", "1", "0"):
+                raise SystemExit(f"--option {name}={text}: expected true or false")
+            changes[name] = text.lower() in ("true", "1")
+        elif isinstance(current, (int, float)):
+            try:
+                changes[name] = type(current)(text)
+            except ValueError:
+                expected = type(current).__name__
+                raise SystemExit(f"--option {name}={text}: expected {expected}") from None
+        else:
+            changes[name] = text
+    return dataclasses.replace(options, **changes)
+
+
+def _row(
+    name: str, seq, backend: str, repeats: int = 1, overrides: dict[str, str] | None = None
+) -> list[str]:
     try:
         _, options_type, _ = _backend(backend)
     except (ImportError, NotImplementedError) as err:  # backend not available here
         return [name, backend, f"n/a ({type(err).__name__})", "", "", "", "", "", ""]
-    options = options_type()
+    options = _with_options(options_type(), overrides or {})
     if "show_progress" in {f.name for f in dataclasses.fields(options)}:
         options = dataclasses.replace(options, show_progress=False)
     gt = seq.exact_ground_truth if seq.exact_ground_truth is not None else seq.ground_truth
@@ -135,7 +172,26 @@ def main(argv: list[str] | None = None) -> int:
         help="runs per backend and sequence, focal scaled by 1 + 1e-9 k (mean +- sd); "
         f"default per backend {DEFAULT_REPEATS}",
     )
+    parser.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set a field of the backends' options dataclasses (repeatable)",
+    )
     args = parser.parse_args(argv)
+    overrides = _parse_options(args.option)
+    known = set()
+    for backend in args.backends:
+        try:
+            known |= {f.name for f in dataclasses.fields(_backend(backend)[1])}
+        except (ImportError, NotImplementedError):
+            pass
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        parser.error(
+            f"--option {', '.join(unknown)}: no such field in the options of {args.backends}"
+        )
     logging.basicConfig(level=logging.WARNING)
     rows = []
     load_before = os.getloadavg()
@@ -155,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
                 seq = seq.subset(0, args.frames)
             for backend in args.backends:
                 repeats = args.repeats or DEFAULT_REPEATS.get(backend, 1)
-                rows.append(_row(name, seq, backend, repeats))
+                rows.append(_row(name, seq, backend, repeats, overrides))
     _print_table(rows)
     load_after = os.getloadavg()
     print(
