@@ -42,7 +42,7 @@ import numpy as np
 
 from vo import open_sequence, reconstruct
 from vo.metrics import ate, scale_consistency
-from vo.reconstruct import BACKENDS, _backend
+from vo.reconstruct import BACKENDS, _backend, backend_options, parse_option_pairs
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 REAL = ["kitti00_f0-299", "kitti05_f0-299", "kitti_seq2_nielsen"]
@@ -65,50 +65,15 @@ class _FocalScaled:
         return getattr(self._base, name)
 
 
-def _parse_options(pairs: list[str]) -> dict[str, str]:
-    """``NAME=VALUE`` strings -> {NAME: VALUE}; a pair without ``=`` is named in the error."""
-    out = {}
-    for pair in pairs:
-        name, sep, value = pair.partition("=")
-        if not sep or not name:
-            raise SystemExit(f"--option {pair!r}: expected NAME=VALUE")
-        out[name] = value
-    return out
-
-
-def _with_options(options, overrides: dict[str, str]):
-    """`options` with the `overrides` it has a field for, each parsed as that field's type."""
-    fields = {f.name: f for f in dataclasses.fields(options)}
-    changes = {}
-    for name, text in overrides.items():
-        if name not in fields:
-            continue
-        current = getattr(options, name)
-        if isinstance(current, bool):
-            if text.lower() not in ("true", "false", "1", "0"):
-                raise SystemExit(f"--option {name}={text}: expected true or false")
-            changes[name] = text.lower() in ("true", "1")
-        elif isinstance(current, (int, float)):
-            try:
-                changes[name] = type(current)(text)
-            except ValueError:
-                expected = type(current).__name__
-                raise SystemExit(f"--option {name}={text}: expected {expected}") from None
-        else:
-            changes[name] = text
-    return dataclasses.replace(options, **changes)
-
-
 def _row(
     name: str, seq, backend: str, repeats: int = 1, overrides: dict[str, str] | None = None
 ) -> list[str]:
+    """One table row; `overrides` are fields of the backend's options (text values)."""
     try:
-        _, options_type, _ = _backend(backend)
+        _backend(backend)
     except (ImportError, NotImplementedError) as err:  # backend not available here
         return [name, backend, f"n/a ({type(err).__name__})", "", "", "", "", "", ""]
-    options = _with_options(options_type(), overrides or {})
-    if "show_progress" in {f.name for f in dataclasses.fields(options)}:
-        options = dataclasses.replace(options, show_progress=False)
+    options = backend_options(backend, overrides, show_progress=False, source="--option")
     gt = seq.exact_ground_truth if seq.exact_ground_truth is not None else seq.ground_truth
     ref = gt.positions_m
     n = len(seq)
@@ -180,13 +145,22 @@ def main(argv: list[str] | None = None) -> int:
         help="set a field of the backends' options dataclasses (repeatable)",
     )
     args = parser.parse_args(argv)
-    overrides = _parse_options(args.option)
-    known = set()
+    try:
+        overrides = parse_option_pairs(args.option)
+    except ValueError as err:
+        parser.error(str(err))
+    known, per_backend = set(), {}
     for backend in args.backends:
         try:
-            known |= {f.name for f in dataclasses.fields(_backend(backend)[1])}
-        except (ImportError, NotImplementedError):
-            pass
+            fields = {f.name for f in dataclasses.fields(_backend(backend)[1])}
+        except (ImportError, NotImplementedError):  # its row says n/a
+            continue
+        known |= fields
+        per_backend[backend] = {k: v for k, v in overrides.items() if k in fields}
+        try:  # a value that does not parse fails before any run
+            backend_options(backend, per_backend[backend], source="--option")
+        except ValueError as err:
+            parser.error(str(err))
     unknown = sorted(set(overrides) - known)
     if unknown:
         parser.error(
@@ -211,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
                 seq = seq.subset(0, args.frames)
             for backend in args.backends:
                 repeats = args.repeats or DEFAULT_REPEATS.get(backend, 1)
-                rows.append(_row(name, seq, backend, repeats, overrides))
+                rows.append(_row(name, seq, backend, repeats, per_backend.get(backend)))
     _print_table(rows)
     load_after = os.getloadavg()
     print(

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import importlib
 import json
 import logging
 import time
@@ -222,20 +221,10 @@ def backend_options(vo_cfg: VoConfig, *, progress: bool = True) -> Any:
 
     `progress=False` turns the backend's progress bar off (a field the cache key ignores).
     """
-    from vo.reconstruct import BACKENDS
+    from vo.reconstruct import backend_options as build
 
-    module_name, _, options_name = BACKENDS[vo_cfg.backend.value]
-    options_type = getattr(importlib.import_module(module_name), options_name)
-    fields = {f.name for f in dataclasses.fields(options_type)}
-    unknown = sorted(set(vo_cfg.options) - fields)
-    if unknown:
-        raise ValueError(
-            f"vo.options: unknown field(s) {unknown} of {options_name}; known {sorted(fields)}"
-        )
-    options = dict(vo_cfg.options)
-    if not progress and "show_progress" in fields:
-        options["show_progress"] = False
-    return options_type(**options)
+    show = None if progress else False
+    return build(vo_cfg.backend.value, vo_cfg.options, show_progress=show, source="vo.options")
 
 
 def reconstruct_sequence(

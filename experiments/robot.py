@@ -298,20 +298,12 @@ def vo_model_spec(c: VoModelConfig) -> VoModelSpec:
 
 def vo_backend_options(cfg: RobotConfig) -> Any:
     """The VO backend's options dataclass from `vo_options` (an unknown field fails here)."""
-    import importlib
+    from vo.reconstruct import backend_options
 
-    from vo.reconstruct import BACKENDS
-
-    module_name, _, options_name = BACKENDS[cfg.vo_source.value]
-    options_type = getattr(importlib.import_module(module_name), options_name)
-    known = {f.name for f in dataclasses.fields(options_type)}
-    unknown = sorted(set(cfg.vo_options) - known)
-    if unknown:
-        raise ValueError(f"vo_options: unknown field(s) {unknown} of {options_name}")
-    options = dict(cfg.vo_options)
-    if "show_progress" in known:
-        options.setdefault("show_progress", cfg.progress)
-    return options_type(**options)
+    progress = None if "show_progress" in cfg.vo_options else cfg.progress
+    return backend_options(
+        cfg.vo_source.value, cfg.vo_options, show_progress=progress, source="vo_options"
+    )
 
 
 def room_spec(c: RoomConfig) -> RoomSpec:

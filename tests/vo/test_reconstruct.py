@@ -124,6 +124,39 @@ def test_unknown_backend_and_wrong_options_are_named(fake_backend):
         reconstruct(FakeSequence(), "fake", options=object(), cache=False)
 
 
+def test_backend_options_sets_and_parses_fields_and_names_bad_ones(fake_backend):
+    assert rec.backend_options("fake") == FakeOptions()
+    options = rec.backend_options("fake", {"step": "2.5"}, show_progress=False)
+    assert options == FakeOptions(step=2.5, show_progress=False)
+    assert rec.backend_options("fake", {"show_progress": "false"}).show_progress is False
+    assert rec.backend_options("fake", {"step": 3}).step == 3
+    with pytest.raises(ValueError, match=r"vo\.options: unknown field\(s\) \['stp'\]"):
+        rec.backend_options("fake", {"stp": 1}, source="vo.options")
+    with pytest.raises(ValueError, match=r"--option\.step: expected float, got 'fast'"):
+        rec.backend_options("fake", {"step": "fast"}, source="--option")
+    with pytest.raises(ValueError, match="show_progress: expected true or false"):
+        rec.backend_options("fake", {"show_progress": "maybe"})
+
+
+def test_option_pairs_are_split_at_the_first_equals_sign():
+    assert rec.parse_option_pairs(["a=1", "b=x=y", "c="]) == {"a": "1", "b": "x=y", "c": ""}
+    with pytest.raises(ValueError, match="'ground_scale': expected NAME=VALUE"):
+        rec.parse_option_pairs(["ground_scale"])
+
+
+def test_cli_passes_options_to_the_backend(fake_backend, tmp_path, monkeypatch, capsys):
+    import vo.datasets
+
+    monkeypatch.setattr(vo.datasets, "open_sequence", lambda path, layout=None: FakeSequence())
+    out = tmp_path / "t.txt"
+    argv = [str(tmp_path), "--backend", "fake", "--out", str(out), "--no-cache", "-q"]
+    assert rec.main([*argv, "--option", "step=2"]) == 0
+    assert fake_backend[-1][1] == FakeOptions(step=2.0, show_progress=False)
+    assert np.loadtxt(out)[-1, 3] == pytest.approx(8.0)  # frame 4 at 4 x 2 m along z
+    assert rec.main([*argv, "--option", "steps=2"]) == 1
+    assert "--option: unknown field(s) ['steps']" in capsys.readouterr().err
+
+
 def test_save_tum_writes_valid_frames_only(fake_backend, tmp_path):
     traj = reconstruct(FakeSequence(), "fake", cache=False)
     out = tmp_path / "t.txt"

@@ -17,6 +17,8 @@ import json
 import logging
 import os
 import sys
+from collections.abc import Mapping
+from collections.abc import Sequence as Sequence_
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -136,6 +138,71 @@ def _backend(name: str) -> tuple[Backend, type, Any]:
     module_name, run_name, options_name = BACKENDS[name]
     module = importlib.import_module(module_name)
     return getattr(module, run_name), getattr(module, options_name), module
+
+
+def backend_options(
+    backend: str,
+    overrides: Mapping[str, Any] | None = None,
+    *,
+    show_progress: bool | None = None,
+    source: str = "options",
+) -> Any:
+    """The options dataclass of `backend` with the fields in `overrides` set.
+
+    A value given as text (command line) for a bool, int or float field is parsed as that type
+    ("true"/"false", "1"/"0" for bools).
+
+    Args:
+        backend: key of BACKENDS.
+        overrides: field name -> value.
+        show_progress: sets the backend's progress-bar field when it has one (None: leave it).
+        source: where the overrides came from, for the error messages (``vo.options``).
+
+    Returns:
+        The backend's options dataclass (validated by its own checks).
+
+    Raises:
+        ValueError: naming `source` and the field, for an unknown field or an unparsable value.
+    """
+    _, options_type, _ = _backend(backend)
+    defaults = options_type()
+    fields = {f.name for f in dataclasses.fields(defaults)}
+    overrides = dict(overrides or {})
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(
+            f"{source}: unknown field(s) {unknown} of {options_type.__name__}; "
+            f"known {sorted(fields)}"
+        )
+    for name, value in overrides.items():
+        current = getattr(defaults, name)
+        if not isinstance(value, str) or isinstance(current, str):
+            continue
+        text = value.strip().lower()
+        if isinstance(current, bool):
+            if text not in ("true", "false", "1", "0"):
+                raise ValueError(f"{source}.{name}: expected true or false, got {value!r}")
+            overrides[name] = text in ("true", "1")
+        elif isinstance(current, (int, float)):
+            try:
+                overrides[name] = type(current)(text)
+            except ValueError:
+                kind = type(current).__name__
+                raise ValueError(f"{source}.{name}: expected {kind}, got {value!r}") from None
+    if show_progress is not None and "show_progress" in fields:
+        overrides["show_progress"] = show_progress
+    return dataclasses.replace(defaults, **overrides)
+
+
+def parse_option_pairs(pairs: Sequence_[str]) -> dict[str, str]:
+    """``NAME=VALUE`` texts (command line) -> {NAME: VALUE}; a malformed one is named."""
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or not name.strip():
+            raise ValueError(f"--option {pair!r}: expected NAME=VALUE")
+        out[name.strip()] = value
+    return out
 
 
 def default_cache_dir() -> Path:
@@ -317,6 +384,13 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-cache", action="store_true", help="neither read nor write the cache")
     parser.add_argument("--cache-dir", type=Path, default=None, help="cache folder")
     parser.add_argument("-q", "--quiet", action="store_true", help="warnings only, no progress bar")
+    parser.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set a field of the backend's options, e.g. ground_scale=false (repeatable)",
+    )
     return parser
 
 
@@ -337,10 +411,12 @@ def main(argv: list[str] | None = None) -> int:
         seq = open_sequence(args.directory, layout=args.layout)
         if args.start != 0 or args.stop is not None:
             seq = seq.subset(args.start, args.stop)
-        _, options_type, _ = _backend(args.backend)
-        options = options_type()
-        if args.quiet and "show_progress" in {f.name for f in dataclasses.fields(options)}:
-            options = dataclasses.replace(options, show_progress=False)
+        options = backend_options(
+            args.backend,
+            parse_option_pairs(args.option),
+            show_progress=False if args.quiet else None,
+            source="--option",
+        )
         traj = reconstruct(
             seq, args.backend, options, cache=not args.no_cache, cache_dir=args.cache_dir
         )
