@@ -43,7 +43,7 @@ def ground_height(
         inlier_ratio: inlier distance over the candidates' median height.
 
     Returns:
-        The height, or None without a plane of `min_points` inliers.
+        The height, or None without a plane of `min_points` inliers below the camera.
     """
     below = (Xc[:, 2] > 0) & (Xc[:, 1] > np.tan(np.deg2rad(min_depression_deg)) * Xc[:, 2])
     P = Xc[below]
@@ -72,4 +72,5 @@ def ground_height(
     n = n if n[1] > 0 else -n
     if n[1] < np.cos(np.deg2rad(max_tilt_deg)):
         return None
-    return float(centre @ n)
+    height = float(centre @ n)
+    return height if height > 0 else None
