@@ -180,14 +180,15 @@ class OpenCVOptions:
             its drift is removed. Measured (means over 3 draws, 5 for KITTI 05; 14 Dec, load 3-5),
             off -> on: KITTI 00 0.67 -> 0.33 % (scale CV 0.019 -> 0.019), 05 1.04 -> 0.25 % (0.016
             -> 0.014; step-length ratio last/first 50 steps 1.17 -> 1.01), nielsen 0.55 -> 0.55 %
-            (no correction: the highway's road is seldom tracked), 300-frame generated drive 0.044
-            -> 0.046 % (0.016 -> 0.016; no drift to remove), 2000-frame drive (seed 0) 0.14 -> 0.08
-            % (0.017 -> 0.017); the default 2000-frame drive of `make run`: ANFIS test MAE 1.55 ->
-            1.29 %. Other settings (00/05 ATE, CV): a 15-keyframe median 0.33/0.20 % but noisier (CV
-            0.017/0.013 on KITTI, 0.016 -> 0.019 on the generated drives, ANFIS 1.69 %); 35
-            keyframes 0.38/0.34 %; steps of 0.15 % 0.40/0.40 %, of 0.1 % 0.48/0.51 % (too slow for
-            the creep; CV 0.014/0.010); without the lateral limit the kerbs and parked cars bias the
-            plane; a 2 % step lets the scale oscillate by +-4 % over ~100 frames.
+            (no correction: its 51 frames end before the reference is set, 20 heights from 35
+            keyframes), 300-frame generated drive 0.044 -> 0.046 % (0.016 -> 0.016; no drift to
+            remove), 2000-frame drive (seed 0) 0.14 -> 0.08 % (0.017 -> 0.017); the default
+            2000-frame drive of `make run`: ANFIS test MAE 1.55 -> 1.29 %. Other settings (00/05
+            ATE, CV): a 15-keyframe median 0.33/0.20 % but noisier (CV 0.017/0.013 on KITTI, 0.016
+            -> 0.019 on the generated drives, ANFIS 1.69 %); 35 keyframes 0.38/0.34 %; steps of 0.15
+            % 0.40/0.40 %, of 0.1 % 0.48/0.51 % (too slow for the creep; CV 0.014/0.010); without
+            the lateral limit the kerbs and parked cars bias the plane; a 2 % step lets the scale
+            oscillate by +-4 % over ~100 frames.
         ground_window: keyframes of the reference and of the running median height.
         ground_min_points: fewest road-plane inliers of a height measurement.
         ground_min_depression_deg: smallest angle below the optical axis of a road point (the
