@@ -188,7 +188,9 @@ class OpenCVOptions:
             -> 0.019 on the generated drives, ANFIS 1.69 %); 35 keyframes 0.38/0.34 %; steps of 0.15
             % 0.40/0.40 %, of 0.1 % 0.48/0.51 % (too slow for the creep; CV 0.014/0.010); without
             the lateral limit the kerbs and parked cars bias the plane; a 2 % step lets the scale
-            oscillate by +-4 % over ~100 frames.
+            oscillate by +-4 % over ~100 frames. A reference from the first 10 (5) heights, the
+            running median growing to 25: 0.27/0.15 % (0.33/0.34 %), nielsen 0.55 % (0.44 %), the
+            300-frame drive 0.12 % (0.08 %).
         ground_window: keyframes of the reference and of the running median height.
         ground_min_points: fewest road-plane inliers of a height measurement.
         ground_min_depression_deg: smallest angle below the optical axis of a road point (the
@@ -1057,7 +1059,7 @@ class _FrontEnd:
 
         The height above the road (`ground_height` of the tracked map points) is measured at each
         keyframe; the median of the first `ground_window` measurements is the reference; after
-        that, the map (points, keyframes, motion model) is scaled about the camera centre by
+        that, the map (points and keyframes) is scaled about the camera centre by
         reference / median of the last `ground_window` measurements, at most `ground_max_step`
         per keyframe, and the stored measurements with it. (The motion model is re-measured at
         the next frame; its one-frame lag only moves KLT's first guess.)
