@@ -11,6 +11,6 @@ min_step_fraction: 0.05
 # window of the running tachometer / VO distance ratio behind v_vo_scaled (10 s = 150 steps)
 scale_window_s: 10.0
 # centred (offline: the window reaches 5 s ahead) or trailing (causal: only the last 10 s).
-# Measured on the default drive (test route, MAE vs exact): anfis 1.55 % centred, 1.62 % trailing;
-# baseline C (tacho_scaled_vo) 1.32 % / 1.38 %.
+# Measured on the default drive (test route, MAE vs exact; VO with the camera-height hold):
+# anfis 1.29 % centred, 2.11 % trailing; baseline C (tacho_scaled_vo) 1.26 % / 1.34 %.
 scale_window_align: centred
