@@ -183,14 +183,18 @@ class OpenCVOptions:
             (no correction: its 51 frames end before the reference is set, 20 heights from 35
             keyframes), 300-frame generated drive 0.044 -> 0.046 % (0.016 -> 0.016; no drift to
             remove), 2000-frame drive (seed 0) 0.14 -> 0.08 % (0.017 -> 0.017); the default
-            2000-frame drive of `make run`: ANFIS test MAE 1.55 -> 1.29 %. Other settings (00/05
-            ATE, CV): a 15-keyframe median 0.33/0.20 % but noisier (CV 0.017/0.013 on KITTI, 0.016
-            -> 0.019 on the generated drives, ANFIS 1.69 %); 35 keyframes 0.38/0.34 %; steps of 0.15
-            % 0.40/0.40 %, of 0.1 % 0.48/0.51 % (too slow for the creep; CV 0.014/0.010); without
-            the lateral limit the kerbs and parked cars bias the plane; a 2 % step lets the scale
-            oscillate by +-4 % over ~100 frames. A reference from the first 10 (5) heights, the
-            running median growing to 25: 0.27/0.15 % (0.33/0.34 %), nielsen 0.55 % (0.44 %), the
-            300-frame drive 0.12 % (0.08 %).
+            2000-frame drive of `make run`: ANFIS test MAE 1.55 -> 1.29 % (1.41 % after the stop
+            rule below, a draw of the same spread), baseline C 1.32 -> 1.26 % (1.31 %). A keyframe
+            less than a quarter of a height away from the last measurement measures nothing (a
+            stopped car would fill the running median with one measurement): within the spread on
+            the excerpts (00 0.30 %, 05 0.25 %). Other settings (00/05 ATE, CV): a 15-keyframe
+            median 0.33/0.20 % but noisier (CV 0.017/0.013 on KITTI, 0.016 -> 0.019 on the generated
+            drives, ANFIS 1.69 %); 35 keyframes 0.38/0.34 %; steps of 0.15 % 0.40/0.40 %, of 0.1 %
+            0.48/0.51 % (too slow for the creep; CV 0.014/0.010); without the lateral limit the
+            kerbs and parked cars bias the plane; a 2 % step lets the scale oscillate by +-4 % over
+            ~100 frames. A reference from the first 10 (5) heights, the running median growing to
+            25: 0.27/0.15 % (0.33/0.34 %), nielsen 0.55 % (0.44 %), the 300-frame drive 0.12 % (0.08
+            %).
         ground_window: keyframes of the reference and of the running median height.
         ground_min_points: fewest road-plane inliers of a height measurement.
         ground_min_depression_deg: smallest angle below the optical axis of a road point (the
@@ -432,6 +436,9 @@ def _relative_pose(
 
 
 _ORB_PATCH_PX = 31
+# ground_scale: a keyframe measures the camera height only this many heights away from the last
+# measurement (a stopped car's keyframes would repeat one measurement into the running median)
+_GROUND_MIN_TRAVEL = 0.25
 _SEARCH_K = 4  # corners compared per projected map point
 
 
@@ -672,6 +679,7 @@ class _FrontEnd:
         # reference height that the scale is held to (None until `ground_window` measurements)
         self.ground_heights: list[float] = []
         self.ground_ref: float | None = None
+        self.ground_centre = np.zeros(3)  # camera centre of the last height measurement
         self.ground_rng = np.random.default_rng(options.seed)
 
     # -- features -------------------------------------------------------------------------------
@@ -1065,6 +1073,11 @@ class _FrontEnd:
         the next frame; its one-frame lag only moves KLT's first guess.)
         """
         o = self.o
+        centre = -R.T @ t
+        if self.ground_heights and np.linalg.norm(centre - self.ground_centre) < (
+            _GROUND_MIN_TRAVEL * float(np.median(self.ground_heights))
+        ):
+            return  # standing (nearly) still: the same road points, no new measurement
         ids = self.ids[self.ids >= 0]
         ids = ids[self.good[ids]]
         height = ground_height(
@@ -1078,6 +1091,7 @@ class _FrontEnd:
         )
         if height is None:
             return
+        self.ground_centre = centre
         self.ground_heights = [*self.ground_heights[-(o.ground_window - 1) :], height]
         if len(self.ground_heights) < o.ground_window:
             return
@@ -1086,7 +1100,6 @@ class _FrontEnd:
             return
         ratio = self.ground_ref / float(np.median(self.ground_heights))
         c = float(np.clip(ratio, 1.0 - o.ground_max_step, 1.0 + o.ground_max_step))
-        centre = -R.T @ t
         self.xyz = centre + c * (self.xyz - centre)
         for kf in self.keyframes:
             kf.t = -kf.R @ (centre + c * (-kf.R.T @ kf.t - centre))

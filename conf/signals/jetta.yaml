@@ -12,5 +12,5 @@ min_step_fraction: 0.05
 scale_window_s: 10.0
 # centred (offline: the window reaches 5 s ahead) or trailing (causal: only the last 10 s).
 # Measured on the default drive (test route, MAE vs exact; VO with the camera-height hold):
-# anfis 1.29 % centred, 2.11 % trailing; baseline C (tacho_scaled_vo) 1.26 % / 1.34 %.
+# anfis 1.41 % centred, 1.46 % trailing; baseline C (tacho_scaled_vo) 1.31 % / 1.33 %.
 scale_window_align: centred
