@@ -249,8 +249,8 @@ def test_kitti05_excerpt_holds_its_scale_by_the_camera_height(shared_data):
     aligned, _ = align_positions(traj.positions_m, ref, align="sim3")
     ratio = np.linalg.norm(np.diff(aligned, axis=0), axis=1)
     ratio /= np.linalg.norm(np.diff(ref, axis=0), axis=1)
-    # measured over 5 draws (focal x (1 + 1e-9 k)): ATE 0.19-0.31 % of the 231 m path and a
-    # step-length ratio last 50 / first 50 steps of 0.98-1.02; without ground_scale 0.98-1.16 %
+    # measured over 5 draws (focal x (1 + 1e-9 k)): ATE 0.15-0.30 % of the 231 m path and a
+    # step-length ratio last 50 / first 50 steps of 1.00-1.01; without ground_scale 0.98-1.16 %
     # and 1.16-1.18 (the scale creeps)
     assert ate(base.times_s, traj.positions_m, ref, align="sim3").rmse_pct < 0.4
     assert np.median(ratio[-50:]) / np.median(ratio[:50]) == pytest.approx(1.0, abs=0.05)
