@@ -193,8 +193,8 @@ class OpenCVOptions:
             0.48/0.51 % (too slow for the creep; CV 0.014/0.010); without the lateral limit the
             kerbs and parked cars bias the plane; a 2 % step lets the scale oscillate by +-4 % over
             ~100 frames. A reference from the first 10 (5) heights, the running median growing to
-            25: 0.27/0.15 % (0.33/0.34 %), nielsen 0.55 % (0.44 %), the 300-frame drive 0.12 % (0.08
-            %).
+            25: 0.27/0.15 % (0.33/0.34 %), nielsen 0.55 % (0.44 %), the 300-frame drive 0.12 and
+            0.08 %.
         ground_window: keyframes of the reference and of the running median height.
         ground_min_points: fewest road-plane inliers of a height measurement.
         ground_min_depression_deg: smallest angle below the optical axis of a road point (the
