@@ -23,7 +23,10 @@ Pipeline (the backend ``"colmap"`` of `vo.reconstruct.BACKENDS`):
    or the global mapper (GLOMAP).
 5. Joining: every model (several chunks, or several models from one chunk) becomes a piece with
    camera-to-world poses per registered frame; a model whose refined focal lengths left the
-   calibration by more than ``max_focal_change`` is degenerate and dropped first. Starting from
+   calibration by more than ``max_focal_change`` is degenerate and dropped first. Each kept
+   piece's frame-to-frame rotations are taken from its refined focal lengths back to the
+   calibrated ones (``calibrated_rotations``, see `_calibrated_rotations`) and, optionally, its
+   scale is held by the camera height above the road (``ground_scale``). Starting from
    the largest piece, pieces that share at least ``min_shared_frames`` frames with the result
    are brought into its frame by a Sim(3) fitted on the shared poses (see `_sim3_from_poses`)
    and added; pieces that never connect are dropped and their frames marked invalid.
@@ -94,7 +97,15 @@ class ColmapOptions:
     after, 0.473 s (0.19, 0.07, 0.22), 0.554 CPU s.
     Every run on the same frames gives the same poses (see ``num_threads``, ``mapper_num_threads``).
 
-    Where kitti05_f0-299's 0.57 % comes from: the halves on either side of its 94 deg turn are
+    With ``calibrated_rotations`` (14 Dec; the numbers above are without it, the same
+    reconstructions re-joined offline): kitti05_f0-299 0.496 -> 0.192 %, kitti00_f0-299
+    0.202 -> 0.122 %, kitti_seq2_nielsen 0.150 -> 0.086 %, synthetic_drive_300 0.145 -> 0.145 %
+    (a straight drive: 0.2 deg of turning in 300 frames), scale CV unchanged; `bench.bench_vo`
+    with it: 0.12 / 0.19 / 0.09 / 0.14 %, scale CV 0.011 / 0.009 / 0.005 / 0.015, 0.43 / 0.66 /
+    0.41 / 0.71 s/frame wall (0.36-0.59 CPU s) at load 3.1-4.2 (the correction itself takes
+    milliseconds).
+
+    Where kitti05_f0-299's 0.57 % came from: the halves on either side of its 94 deg turn are
     each right (ATE 0.10 % on frames 0-139, 0.18 % on 160-279); the error is their relative pose
     across the turn (refined focal 684 px: the turn 2.6 deg too wide, the scale 2.6 % lower after
     it). In the turn the model keeps 300-370 3-D points per frame instead of 700-900 (frames
@@ -163,7 +174,8 @@ class ColmapOptions:
             calibration (fx 684, fy 668 px for 707), so the turn comes out 2.7 deg too wide
             (97.1 deg); with the calibrated focal the turn is right (94.5 deg) but the scale
             jumps by 9 % across it, 2.04 % ATE against 0.57 % (0.95 % when the refined models are
-            bundle-adjusted once more with the calibration fixed).
+            bundle-adjusted once more with the calibration fixed). ``calibrated_rotations``
+            takes the refined models' turns back to the calibrated focal.
         chunk_size: Frames per chunk; 0 maps the whole sequence at once. Chunks bound the cost
             of incremental mapping on long drives (measured on kitti00_f0-299: 0.21 % ATE with
             chunks of 200, 0.23 % in one piece, the same CPU time; on kitti05_f0-299 0.57 %
@@ -180,6 +192,22 @@ class ColmapOptions:
             kitti00_f0-299 a 3-frame model with f = 2 px). Harmless there only because a larger
             model covered the same frames; where it did not (a chunk whose good model failed),
             such a model would be joined with garbage poses. Ignored with fixed intrinsics.
+        calibrated_rotations: Take each model's frame-to-frame rotations from its refined focal
+            lengths back to the calibration (`_calibrated_rotations`: rotation vectors scaled by
+            refined / calibrated fy about x and fx about y; each step kept in the camera frame
+            it started from), before joining. With ``refine_intrinsics`` the focal settles 1-5 %
+            below the calibration on forward motion and the model's turns come out that much
+            too wide (kitti05_f0-299, its 94 deg turn at frames 90-170: 95.6 deg for 93.2,
+            refined fx 685 px for 707; kitti00_f0-299's two turns 97.6 / 87.6 deg for 94.3 /
+            85.0), while the calibrated focal held fixed gets the turns right but the scale
+            jumps (see ``refine_intrinsics``). This keeps the refined model's scale and
+            corrects its turning. Measured (offline, the default reconstructions re-joined, 14
+            Dec): kitti05_f0-299 ATE 0.496 -> 0.192 %, kitti00_f0-299 0.202 -> 0.122 %,
+            kitti_seq2_nielsen 0.150 -> 0.086 %, synthetic_drive_300 0.145 -> 0.145 % (no turn),
+            scale CV unchanged (only rotations and step directions change); the ground-truth
+            rotations with the model's camera-frame steps (an oracle) give 0.187 % on
+            kitti05_f0-299. Scaling the steps' sideways and vertical directions by the same
+            ratios as well: 0.195 / 0.122 / 0.082 %, not kept. Ignored with fixed intrinsics.
         ground_scale: Hold the camera height above the road constant (a camera fixed on a car;
             offline, so the smoothing is centred in time): per registered frame of each model,
             the road plane under the camera is fitted to the model's 3-D points seen in the
@@ -188,16 +216,25 @@ class ColmapOptions:
             of ``ground_median_frames`` then a running mean of ``ground_mean_frames``), and each
             step of the model's trajectory is scaled by median height / smoothed height, the
             centres re-integrated (rotations unchanged), before the models are joined.
-            Off by default: it was measured to add more noise than it removes (offline, on the
-            default reconstructions, 14 Dec): kitti05_f0-299 0.496 -> 0.72 % ATE (scale CV
-            0.009 -> 0.023; 31/9 frames), 0.47-0.76 % over median windows of 31-151 frames, tilts
+            Off by default: it was measured to add more noise than it removes on the KITTI
+            excerpts (offline, on the default reconstructions, 14 Dec; before
+            ``calibrated_rotations``): kitti05_f0-299 0.496 -> 0.72 % ATE (scale CV
+            0.009 -> 0.023; 31/9 frames), 0.46-0.76 % over median windows of 31-151 frames, tilts
             of 3-15 deg, per model or once after joining; kitti00_f0-299 0.202 -> 0.22-0.45 %,
-            kitti_seq2_nielsen 0.150 -> 0.150-0.505 %. The per-frame heights scatter by 7 %
-            (MAD of log), the refined maps' scale by 1-2 %; in kitti05's turn (frames 125-160,
-            the road seen on one side only) the plane tilts and the heights read 20-35 % high.
-            And the scale is not where kitti05's error is: rescaling its steps by the true
-            step lengths (an oracle, 5-45 frame windows) leaves 0.485-0.495 % (kitti00
-            0.195-0.199 %): the turn's heading is.
+            kitti_seq2_nielsen 0.150 -> 0.150-0.505 %; only synthetic_drive_300 (a flat, textured
+            road: heights scatter 1.3 % frame to frame) gained, 0.145 -> 0.102 %. With
+            ``calibrated_rotations`` (31/9 frames, tilt 15 deg): kitti05_f0-299 0.192 -> 0.469 %,
+            kitti00_f0-299 0.122 -> 0.245 %, kitti_seq2_nielsen 0.086 -> 0.573 %,
+            synthetic_drive_300 0.145 -> 0.102 %. With fixed intrinsics, whose scale jumps 11 %
+            in kitti05's turn (the heights see it: +14 %), 1.585 -> 0.70-1.07 %. A road level
+            with the normal held fixed (camera y axis, or one normal fitted per model) instead of
+            a plane per frame was no better (kitti05_f0-299 0.51-1.28 %). The per-frame heights
+            scatter by 7 % (MAD of log), the refined maps' scale by 1-2 %; in kitti05's turn
+            (frames 125-160, the road seen on one side) the plane tilts and the heights read
+            20-35 % high. Across the turn the true scale drops 1.9 %, the median height 0.75 %.
+            And the scale was not where kitti05's error was: rescaling its steps by the true
+            step lengths (an oracle, 5-45 frame windows) left 0.485-0.495 % (kitti00
+            0.195-0.199 %); the turn's heading was (see ``calibrated_rotations``).
         ground_median_frames: Width of the running median of log(height), frames.
         ground_mean_frames: Width of the running mean that follows it, frames (1: none).
         ground_min_points: Fewest road-plane inliers of a height measurement.
@@ -247,6 +284,7 @@ class ColmapOptions:
     min_shared_frames: int = 3
     min_model_size: int = 10
     max_focal_change: float = 0.5
+    calibrated_rotations: bool = True
     ground_scale: bool = False
     ground_median_frames: int = 31
     ground_mean_frames: int = 9
@@ -370,6 +408,7 @@ class _Piece:
     n_tracked: dict[int, int]
     label: str
     heights: dict[int, float] = field(default_factory=dict)  # camera above the road, piece units
+    focal: tuple[float, float] | None = None  # the model's refined (fx, fy), pixels
 
     def __len__(self) -> int:
         return len(self.T_world_cam)
@@ -557,6 +596,66 @@ def _hold_ground_scale(
     return out, k
 
 
+def _calibrated_rotations(T_world_cam: np.ndarray, ratio_x: float, ratio_y: float) -> np.ndarray:
+    """Re-integrate a trajectory with its frame-to-frame rotations taken to the calibrated focal.
+
+    A model whose focal lengths were refined to ``f = ratio * f_calib`` explains an image motion
+    ``f_calib * angle`` by a rotation ``1 / ratio`` times the true one (small angles: a point near
+    the image centre moves by focal x angle), so its turns come out ``1 / ratio`` too wide. Each
+    relative rotation ``R_j^T R_j+1`` (in the camera frame of j) has its rotation vector scaled
+    by ``ratio_y`` about x (pitch, seen through fy), ``ratio_x`` about y (yaw, through fx) and 1
+    about z (roll); the rotations are chained again from the first, and each step is kept in
+    the camera frame it started from (its length and its direction relative to the camera).
+
+    Args:
+        T_world_cam: (M, 4, 4) camera-to-world poses, in frame order.
+        ratio_x: refined fx over calibrated fx.
+        ratio_y: refined fy over calibrated fy.
+
+    Returns:
+        (M, 4, 4) the re-integrated poses; the first is unchanged.
+    """
+    from scipy.spatial.transform import Rotation
+
+    R, c = T_world_cam[:, :3, :3], T_world_cam[:, :3, 3]
+    if R.shape[0] < 2:
+        return T_world_cam.copy()
+    rotvec = Rotation.from_matrix(np.einsum("nji,njk->nik", R[:-1], R[1:])).as_rotvec()
+    step_R = Rotation.from_rotvec(rotvec * np.array([ratio_y, ratio_x, 1.0])).as_matrix()
+    local = np.einsum("nji,nj->ni", R[:-1], np.diff(c, axis=0))  # steps in the camera frame
+    out = T_world_cam.copy()
+    for j in range(step_R.shape[0]):
+        out[j + 1, :3, :3] = out[j, :3, :3] @ step_R[j]
+    out[1:, :3, 3] = c[0] + np.cumsum(np.einsum("nij,nj->ni", out[:-1, :3, :3], local), axis=0)
+    return out
+
+
+def _piece_at_calibrated_focal(piece: _Piece, focal0: tuple[float, float]) -> _Piece:
+    """`piece` with its rotations taken from its refined focal to `focal0`.
+
+    See `_calibrated_rotations`; the result's ``focal`` is `focal0`.
+    """
+    if piece.focal is None:
+        return piece
+    frames = sorted(piece.T_world_cam)
+    ratio_x, ratio_y = piece.focal[0] / focal0[0], piece.focal[1] / focal0[1]
+    T = _calibrated_rotations(np.stack([piece.T_world_cam[i] for i in frames]), ratio_x, ratio_y)
+    logger.info(
+        "colmap: %s: rotations taken to the calibrated focal (refined / calibrated: fx %.4f, "
+        "fy %.4f)",
+        piece.label,
+        ratio_x,
+        ratio_y,
+    )
+    return _Piece(
+        {i: T[j] for j, i in enumerate(frames)},
+        dict(piece.n_tracked),
+        piece.label,
+        dict(piece.heights),
+        focal0,
+    )
+
+
 def _ground_scaled(piece: _Piece, median_frames: int, mean_frames: int) -> _Piece:
     """`piece` with its camera height held constant (`_hold_ground_scale`), its heights with it.
 
@@ -599,6 +698,7 @@ def _ground_scaled(piece: _Piece, median_frames: int, mean_frames: int) -> _Piec
         dict(piece.n_tracked),
         piece.label,
         new_heights,
+        piece.focal,
     )
 
 
@@ -964,7 +1064,9 @@ def _pieces_from_models(
             n_tracked[i] = int(image.num_points3D)
         if T:
             heights = _image_heights(rec, ground) if ground is not None else {}
-            pieces.append(_Piece(T, n_tracked, f"{label} model {key}", heights))
+            camera = next(iter(rec.cameras.values()))
+            focal = (float(camera.focal_length_x), float(camera.focal_length_y))
+            pieces.append(_Piece(T, n_tracked, f"{label} model {key}", heights, focal))
     return pieces
 
 
@@ -1088,6 +1190,8 @@ def run_colmap(seq: Sequence, options: ColmapOptions) -> VoTrajectory:
                         options.max_focal_change,
                         options if options.ground_scale else None,
                     )
+                    if options.calibrated_rotations and options.refine_intrinsics:
+                        new = [_piece_at_calibrated_focal(p, focal0) for p in new]
                     if options.ground_scale:
                         new = [
                             _ground_scaled(

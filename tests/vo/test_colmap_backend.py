@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from vo._colmap_backend import (
     ColmapOptions,
+    _calibrated_rotations,
     _chunks,
     _focal_change,
     _hold_ground_scale,
@@ -19,6 +20,7 @@ from vo._colmap_backend import (
     _order_image_ids,
     _pairs,
     _Piece,
+    _piece_at_calibrated_focal,
     _pieces_from_models,
     _sim3_from_poses,
     _smooth_log_heights,
@@ -288,9 +290,9 @@ def test_kitti_seq2_end_to_end_ate_below_bound(nielsen) -> None:
     v = traj.is_valid
     np.testing.assert_allclose(traj.T_world_cam[0], np.eye(4), atol=1e-9)
     err = ate(traj.times_s[v], traj.positions_m[v], nielsen.ground_truth.positions_m[v])
-    # measured 0.15 % of the 51.8 m path with upright SIFT (0.17 % oriented; KITTI 01 highway;
-    # 0.61 % with fixed intrinsics)
-    assert err.rmse_pct < 0.25
+    # measured 0.086 % of the 51.8 m path with calibrated_rotations (0.150 % without, upright
+    # SIFT; 0.17 % oriented; KITTI 01 highway; 0.61 % with fixed intrinsics)
+    assert err.rmse_pct < 0.15
     # measured 0.0053 with upright SIFT (0.012 oriented, bench_vo, idle machine)
     assert scale_consistency(traj.positions_m[v], nielsen.ground_truth.positions_m[v]) < 0.03
     assert (traj.n_tracked[v] > 50).all() and (traj.n_inliers[v][1:] > 50).all()
@@ -456,3 +458,67 @@ def test_join_pieces_carries_heights_in_the_base_units() -> None:
     b.heights = dict.fromkeys(range(15, 30), 0.4 * 1.65)
     joined, _ = _join_pieces([a, b], min_shared=3)
     np.testing.assert_allclose([joined.heights[i] for i in range(30)], 1.65, rtol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------
+# rotations at the calibrated focal
+
+
+def _turning_drive(yaw_steps: np.ndarray, pitch_steps: np.ndarray) -> np.ndarray:
+    """Poses (n, 4, 4) of a camera that steps 1 unit forward (its own z) then turns each frame."""
+    n = yaw_steps.size + 1
+    T = np.tile(np.eye(4), (n, 1, 1))
+    for j in range(n - 1):
+        step = Rotation.from_rotvec([pitch_steps[j], yaw_steps[j], 0.0]).as_matrix()
+        T[j + 1, :3, :3] = T[j, :3, :3] @ step
+        T[j + 1, :3, 3] = T[j, :3, 3] + T[j, :3, :3] @ np.array([0.1, 0.0, 1.0])
+    return T
+
+
+def test_calibrated_rotations_undo_the_turn_of_a_low_focal() -> None:
+    """A 94 deg turn that a model with a 3.2 % low fx (and 5 % low fy) maps 1/0.968 too wide."""
+    yaw = np.r_[np.zeros(20), np.full(60, np.deg2rad(94.0) / 60), np.zeros(20)]
+    pitch = np.deg2rad(0.05) * np.sin(np.arange(100) / 7.0)
+    truth = _turning_drive(yaw, pitch)
+    rx, ry = 684.5 / 707.0, 672.0 / 707.0
+    mapped = _turning_drive(yaw / rx, pitch / ry)
+    heading = Rotation.from_matrix(mapped[-1, :3, :3]).magnitude()
+    assert np.rad2deg(heading) > 96.5  # the turn comes out too wide
+    out = _calibrated_rotations(mapped, rx, ry)
+    np.testing.assert_allclose(out, truth, atol=1e-9)
+    np.testing.assert_allclose(_calibrated_rotations(truth, 1.0, 1.0), truth, atol=1e-12)
+
+
+def test_piece_at_calibrated_focal_uses_its_own_refined_focal() -> None:
+    yaw = np.full(30, np.deg2rad(1.0))
+    truth = _turning_drive(yaw, np.zeros(30))
+    mapped = _turning_drive(yaw / 0.95, np.zeros(30))
+    piece = _Piece({i + 7: T for i, T in enumerate(mapped)}, dict.fromkeys(range(7, 38), 1), "p")
+    piece.focal = (0.95 * 707.0, 707.0)
+    out = _piece_at_calibrated_focal(piece, (707.0, 707.0))
+    assert out.focal == (707.0, 707.0) and sorted(out.T_world_cam) == list(range(7, 38))
+    np.testing.assert_allclose(
+        np.stack([out.T_world_cam[i] for i in range(7, 38)]), truth, atol=1e-9
+    )
+    piece.focal = None  # a piece with no model camera is left as it is
+    assert _piece_at_calibrated_focal(piece, (707.0, 707.0)) is piece
+
+
+@pytest.mark.slow
+def test_kitti05_turn_end_to_end(shared_data: Path) -> None:
+    """kitti05_f0-299: a 94 deg right turn driven slowly, where the refined focal widened it."""
+    from vo.datasets import open_sequence
+    from vo.metrics import ate
+
+    path = shared_data / "kitti05_f0-299"
+    if not path.is_dir():
+        pytest.skip(f"{path} not found")
+    seq = open_sequence(path)
+    traj = run_colmap(seq, ColmapOptions(**FAST))
+    assert traj.is_valid.all()
+    err = ate(traj.times_s, traj.positions_m, seq.ground_truth.positions_m, align="sim3")
+    # measured 0.192 % of the 231 m path (bench_vo 0.19 %; 0.496 % without calibrated_rotations)
+    assert err.rmse_pct < 0.3
+    turn = Rotation.from_matrix(traj.T_world_cam[90, :3, :3].T @ traj.T_world_cam[170, :3, :3])
+    # measured 92.65 deg (ground truth 93.17 deg; 95.62 deg without calibrated_rotations)
+    assert abs(np.rad2deg(turn.magnitude()) - 93.17) < 1.5
