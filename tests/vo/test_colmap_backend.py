@@ -324,8 +324,9 @@ def test_black_frames_are_invalid_and_bridged(nielsen, tmp_path: Path) -> None:
     assert np.all(np.diff(z[k - 1 : k + 7]) > 0)
     v = traj.is_valid
     err = ate(traj.times_s[v], traj.positions_m[v], seq.ground_truth.positions_m[v])
-    # measured 0.16 % on the valid frames of this 32-frame excerpt (0.12 % with oriented SIFT)
-    assert err.rmse_pct < 0.3
+    # measured 0.105 % on the valid frames of this 32-frame excerpt with calibrated_rotations
+    # (0.163 % without; 0.12 % with oriented SIFT)
+    assert err.rmse_pct < 0.2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -354,7 +355,8 @@ def test_generated_drive_from_rest_end_to_end(tmp_path: Path) -> None:
     err = ate(seq.times_s, traj.positions_m, ref, align="sim3")
     # measured with oriented SIFT in 3 fresh processes (generator version 2, seed 7), identical
     # poses each time: 0.042 % of the 10.1 m path, scale CV 0.0085, 38-41 CPU s (about 35 s on 2
-    # idle cores); with upright SIFT 0.045 %, CV 0.0108
+    # idle cores); with upright SIFT 0.045 %, CV 0.0108, the same with calibrated_rotations
+    # (0.0449 against 0.0448 %)
     assert err.rmse_pct < 0.1
     assert scale_consistency(traj.positions_m, ref) < 0.02
 
