@@ -365,9 +365,18 @@ def test_generated_drive_from_rest_end_to_end(tmp_path: Path) -> None:
 # ground scale: the camera height above the road held constant
 
 
-def _road_in_camera(rng: np.random.Generator, height: float, n: int = 60) -> np.ndarray:
-    """Road points (n, 3) ahead of a level camera `height` above it, plus clutter above the road."""
-    road = np.c_[rng.uniform(-2, 2, n), np.full(n, height), rng.uniform(3, 15, n) * height]
+def _road_in_camera(
+    rng: np.random.Generator, height: float, n: int = 60, noise: float = 0.0
+) -> np.ndarray:
+    """Road points (n, 3) ahead of a level camera `height` above it, plus clutter above the road.
+
+    `noise` is the road points' height scatter as a share of `height`.
+    """
+    road = np.c_[
+        rng.uniform(-2, 2, n),
+        height * (1.0 + noise * rng.standard_normal(n)),
+        rng.uniform(3, 15, n) * height,
+    ]
     clutter = np.c_[rng.uniform(-1, 1, 20), rng.uniform(-0.5, 0.8, 20), rng.uniform(3, 10, 20)]
     return np.vstack([road, clutter * height])
 
@@ -397,7 +406,10 @@ def test_hold_ground_scale_straightens_a_scale_creep() -> None:
     T_est[1:, :3, 3] = np.cumsum(np.sqrt(creep[:-1] * creep[1:])[:, None] * steps, axis=0)
     o = ColmapOptions()
     heights = np.array(
-        [_ground_height_of(creep[i] * _road_in_camera(rng, 1.65), o, i) for i in range(n)]
+        [
+            _ground_height_of(creep[i] * _road_in_camera(rng, 1.65, noise=0.01), o, i)
+            for i in range(n)
+        ]
     )
     heights[rng.choice(n, 10, replace=False)] = np.nan  # frames without a road plane
     out, k = _hold_ground_scale(T_est, np.arange(n), heights, median_frames=31, mean_frames=9)
@@ -406,7 +418,8 @@ def test_hold_ground_scale_straightens_a_scale_creep() -> None:
     before = np.linalg.norm(np.diff(T_est[:, :3, 3], axis=0), axis=1)
     assert before[-20:].mean() / before[:20].mean() > 1.7  # the creep
     ratio = length / np.median(length)
-    assert np.abs(ratio - 1).max() < 0.01  # steady to 1 % (the ends' windows are one-sided)
+    # steady to 1 % (measured 0.41 %: the road points scatter 1 %, the ends have short windows)
+    assert np.abs(ratio - 1).max() < 0.01
     assert k.shape == (n - 1,)
 
 
