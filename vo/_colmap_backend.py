@@ -234,7 +234,10 @@ class ColmapOptions:
             20-35 % high. Across the turn the true scale drops 1.9 %, the median height 0.75 %.
             And the scale was not where kitti05's error was: rescaling its steps by the true
             step lengths (an oracle, 5-45 frame windows) left 0.485-0.495 % (kitti00
-            0.195-0.199 %); the turn's heading was (see ``calibrated_rotations``).
+            0.195-0.199 %); the turn's heading was (see ``calibrated_rotations``). A gate on
+            the heights' own scatter (frame-to-frame MAD of log height) would not separate the
+            sequences it helps from those it hurts: 1.0-1.3 % on synthetic_drive_300's models,
+            1.6 % / 4.9 % on kitti00_f0-299's, 2.8 / 3.3 % on kitti05's, 2.1 % on nielsen's.
         ground_median_frames: Width of the running median of log(height), frames.
         ground_mean_frames: Width of the running mean that follows it, frames (1: none).
         ground_min_points: Fewest road-plane inliers of a height measurement.
