@@ -25,8 +25,7 @@ Pipeline (the backend ``"colmap"`` of `vo.reconstruct.BACKENDS`):
    camera-to-world poses per registered frame; a model whose refined focal lengths left the
    calibration by more than ``max_focal_change`` is degenerate and dropped first. Each kept
    piece's frame-to-frame rotations are taken from its refined focal lengths back to the
-   calibrated ones (``calibrated_rotations``, see `_calibrated_rotations`) and, optionally, its
-   scale is held by the camera height above the road (``ground_scale``). Starting from
+   calibrated ones (``calibrated_rotations``, see `_calibrated_rotations`). Starting from
    the largest piece, pieces that share at least ``min_shared_frames`` frames with the result
    are brought into its frame by a Sim(3) fitted on the shared poses (see `_sim3_from_poses`)
    and added; pieces that never connect are dropped and their frames marked invalid.
@@ -51,14 +50,13 @@ import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from vo._ground import ground_height
 from vo.errors import ReconstructionError
 from vo.reconstruct import VoTrajectory, bridge_invalid_poses
 
@@ -104,6 +102,16 @@ class ColmapOptions:
     with it: 0.12 / 0.19 / 0.09 / 0.14 %, scale CV 0.011 / 0.009 / 0.005 / 0.015, 0.43 / 0.66 /
     0.41 / 0.71 s/frame wall (0.36-0.59 CPU s) at load 3.1-4.2 (the correction itself takes
     milliseconds).
+
+    Measured and not kept (14 Dec, offline on the same reconstructions): the OpenCV front end's
+    camera-height scale hold (`vo._ground.ground_height` per registered frame from the model's
+    points, a centred running median of log height, steps rescaled by reference / smoothed
+    height). The per-frame heights scatter ~7 % while a refined model's scale varies 1-2 %, and
+    in kitti05's turn (road on one side) the plane tilts and reads 20-35 % high: kitti05
+    0.496 -> 0.46-0.76 % over windows of 31-151 frames, kitti00 0.20 -> 0.22-0.45 %, nielsen
+    0.15 -> 0.15-0.50 %; with ``calibrated_rotations`` 0.19 -> 0.47 %, 0.12 -> 0.25 %,
+    0.09 -> 0.57 %; only the generated drive gained (0.145 -> 0.102 %). Nor was the scale
+    kitti05's error: its steps rescaled by the true step lengths (an oracle) left 0.49 %.
 
     Where kitti05_f0-299's 0.57 % came from: the halves on either side of its 94 deg turn are
     each right (ATE 0.10 % on frames 0-139, 0.18 % on 160-279); the error is their relative pose
@@ -208,43 +216,6 @@ class ColmapOptions:
             rotations with the model's camera-frame steps (an oracle) give 0.187 % on
             kitti05_f0-299. Scaling the steps' sideways and vertical directions by the same
             ratios as well: 0.195 / 0.122 / 0.082 %, not kept. Ignored with fixed intrinsics.
-        ground_scale: Hold the camera height above the road constant (a camera fixed on a car;
-            offline, so the smoothing is centred in time): per registered frame of each model,
-            the road plane under the camera is fitted to the model's 3-D points seen in the
-            frame (`vo._ground.ground_height`, the OpenCV front end's estimator, with the
-            ``ground_*`` settings below), log(height) is smoothed over time (a running median
-            of ``ground_median_frames`` then a running mean of ``ground_mean_frames``), and each
-            step of the model's trajectory is scaled by median height / smoothed height, the
-            centres re-integrated (rotations unchanged), before the models are joined.
-            Off by default: it was measured to add more noise than it removes on the KITTI
-            excerpts (offline, on the default reconstructions, 14 Dec; before
-            ``calibrated_rotations``): kitti05_f0-299 0.496 -> 0.72 % ATE (scale CV
-            0.009 -> 0.023; 31/9 frames), 0.46-0.76 % over median windows of 31-151 frames, tilts
-            of 3-15 deg, per model or once after joining; kitti00_f0-299 0.202 -> 0.22-0.45 %,
-            kitti_seq2_nielsen 0.150 -> 0.150-0.505 %; only synthetic_drive_300 (a flat, textured
-            road: heights scatter 1.3 % frame to frame) gained, 0.145 -> 0.102 %. With
-            ``calibrated_rotations`` (31/9 frames, tilt 15 deg): kitti05_f0-299 0.192 -> 0.469 %,
-            kitti00_f0-299 0.122 -> 0.245 %, kitti_seq2_nielsen 0.086 -> 0.573 %,
-            synthetic_drive_300 0.145 -> 0.102 %. With fixed intrinsics, whose scale jumps 11 %
-            in kitti05's turn (the heights see it: +14 %), 1.585 -> 0.70-1.07 %. A road level
-            with the normal held fixed (camera y axis, or one normal fitted per model) instead of
-            a plane per frame was no better (kitti05_f0-299 0.51-1.28 %). The per-frame heights
-            scatter by 7 % (MAD of log), the refined maps' scale by 1-2 %; in kitti05's turn
-            (frames 125-160, the road seen on one side) the plane tilts and the heights read
-            20-35 % high. Across the turn the true scale drops 1.9 %, the median height 0.75 %.
-            And the scale was not where kitti05's error was: rescaling its steps by the true
-            step lengths (an oracle, 5-45 frame windows) left 0.485-0.495 % (kitti00
-            0.195-0.199 %); the turn's heading was (see ``calibrated_rotations``). A gate on
-            the heights' own scatter (frame-to-frame MAD of log height) would not separate the
-            sequences it helps from those it hurts: 1.0-1.3 % on synthetic_drive_300's models,
-            1.6 % / 4.9 % on kitti00_f0-299's, 2.8 / 3.3 % on kitti05's, 2.1 % on nielsen's.
-        ground_median_frames: Width of the running median of log(height), frames.
-        ground_mean_frames: Width of the running mean that follows it, frames (1: none).
-        ground_min_points: Fewest road-plane inliers of a height measurement.
-        ground_min_depression_deg: Smallest angle below the optical axis of a road point.
-        ground_max_tilt_deg: Largest angle between the road's normal and the camera's y axis.
-        ground_max_lateral_ratio: Road points lie within this many camera heights sideways.
-        ground_inlier_ratio: Road-plane inlier distance, as a share of the camera height.
         num_threads: Threads for feature extraction and matching (-1: all cores). Their output
             does not depend on thread scheduling: the images are renumbered in frame order after
             extraction and each pair's RANSAC is seeded with ``random_seed``.
@@ -288,14 +259,6 @@ class ColmapOptions:
     min_model_size: int = 10
     max_focal_change: float = 0.5
     calibrated_rotations: bool = True
-    ground_scale: bool = False
-    ground_median_frames: int = 31
-    ground_mean_frames: int = 9
-    ground_min_points: int = 12
-    ground_min_depression_deg: float = 3.0
-    ground_max_tilt_deg: float = 15.0
-    ground_max_lateral_ratio: float = 2.5
-    ground_inlier_ratio: float = 0.05
     num_threads: int = 2
     mapper_num_threads: int = 1
     random_seed: int = 0
@@ -329,12 +292,6 @@ class ColmapOptions:
             "min_tri_angle_deg",
             "init_max_forward_motion",
             "max_focal_change",
-            "ground_median_frames",
-            "ground_mean_frames",
-            "ground_min_depression_deg",
-            "ground_max_tilt_deg",
-            "ground_max_lateral_ratio",
-            "ground_inlier_ratio",
         )
         for name in positive:
             if not getattr(self, name) > 0:
@@ -360,15 +317,6 @@ class ColmapOptions:
             )
         if self.mapper not in MAPPERS:
             raise ValueError(f"ColmapOptions.mapper: must be one of {MAPPERS}, got {self.mapper!r}")
-        if self.ground_min_points < 3:
-            raise ValueError(
-                f"ColmapOptions.ground_min_points: must be >= 3, got {self.ground_min_points!r}"
-            )
-        if not self.ground_max_tilt_deg < 90.0:
-            raise ValueError(
-                "ColmapOptions.ground_max_tilt_deg: must be in (0, 90), "
-                f"got {self.ground_max_tilt_deg!r}"
-            )
         if self.min_shared_frames < 2:
             raise ValueError(
                 f"ColmapOptions.min_shared_frames: must be >= 2, got {self.min_shared_frames!r}"
@@ -410,7 +358,6 @@ class _Piece:
     T_world_cam: dict[int, np.ndarray]
     n_tracked: dict[int, int]
     label: str
-    heights: dict[int, float] = field(default_factory=dict)  # camera above the road, piece units
     focal: tuple[float, float] | None = None  # the model's refined (fx, fy), pixels
 
     def __len__(self) -> int:
@@ -478,7 +425,7 @@ def _join_pieces(pieces: list[_Piece], min_shared: int) -> tuple[_Piece, list[_P
         raise ReconstructionError("no model to join")
     rest = sorted(pieces, key=len, reverse=True)
     base = rest.pop(0)
-    joined = _Piece(dict(base.T_world_cam), dict(base.n_tracked), base.label, dict(base.heights))
+    joined = _Piece(dict(base.T_world_cam), dict(base.n_tracked), base.label)
     changed = True
     while changed and rest:
         changed = False
@@ -492,111 +439,16 @@ def _join_pieces(pieces: list[_Piece], min_shared: int) -> tuple[_Piece, list[_P
                 S = _sim3_from_poses(T_a, T_b)
             except ReconstructionError:
                 continue
-            s = float(np.cbrt(np.linalg.det(S[:3, :3])))
             for i, T in piece.T_world_cam.items():
                 if i not in joined.T_world_cam:
                     joined.T_world_cam[i] = _apply_sim3(S, T)
                     joined.n_tracked[i] = piece.n_tracked[i]
-                    if i in piece.heights:
-                        joined.heights[i] = s * piece.heights[i]
             logger.debug(
                 "joined %s to %s on %d shared frames", piece.label, base.label, len(shared)
             )
             rest.remove(piece)
             changed = True
     return joined, rest
-
-
-def _running(values: np.ndarray, frames: np.ndarray, at: np.ndarray, half: int, stat) -> np.ndarray:
-    """`stat` (np.median, np.mean) of the finite `values` at `frames` within +-`half` of each `at`.
-
-    Near the ends the window shrinks symmetrically (to the distance from `at` to the first or
-    last finite value's frame), so that a steady trend is not biased there by a one-sided window.
-
-    Args:
-        values: (M,) values, NaN where missing.
-        frames: (M,) increasing frame indices of `values`.
-        at: (K,) frame indices to evaluate at.
-        half: half-width of the window, frames.
-        stat: reduction of a 1-D array.
-
-    Returns:
-        (K,) the statistic, NaN where the window holds no finite value.
-    """
-    ok = np.isfinite(values)
-    f, v = frames[ok], values[ok]
-    if f.size == 0:
-        return np.full(at.shape, np.nan)
-    half = np.clip(np.minimum(at - f[0], f[-1] - at), 0, half)
-    lo = np.searchsorted(f, at - half, side="left")
-    hi = np.searchsorted(f, at + half, side="right")
-    return np.array([stat(v[a:b]) if b > a else np.nan for a, b in zip(lo, hi, strict=True)])
-
-
-def _smooth_log_heights(
-    frames: np.ndarray, heights: np.ndarray, median_frames: int, mean_frames: int
-) -> np.ndarray:
-    """Robustly smoothed log camera height at each frame.
-
-    A running median of log(height) over the measured frames within a window of
-    `median_frames` frames (centred: the correction is offline), linearly interpolated over
-    frames whose window holds no measurement (held at the ends), then a running mean over
-    `mean_frames` frames.
-
-    Args:
-        frames: (M,) increasing frame indices.
-        heights: (M,) camera heights in map units, NaN where unmeasured.
-        median_frames: width of the running median, frames.
-        mean_frames: width of the running mean that follows, frames (1: none).
-
-    Returns:
-        (M,) smoothed log heights.
-
-    Raises:
-        ReconstructionError: If no height is finite and positive.
-    """
-    frames = np.asarray(frames, dtype=np.int64)
-    log_h = np.log(np.where(np.asarray(heights, float) > 0, heights, np.nan))
-    if not np.isfinite(log_h).any():
-        raise ReconstructionError("no camera height measured: the ground scale is undetermined")
-    med = _running(log_h, frames, frames, median_frames // 2, np.median)
-    ok = np.isfinite(med)
-    med = np.interp(frames, frames[ok], med[ok])
-    return _running(med, frames, frames, mean_frames // 2, np.mean)
-
-
-def _hold_ground_scale(
-    T_world_cam: np.ndarray,
-    frames: np.ndarray,
-    heights: np.ndarray,
-    *,
-    median_frames: int,
-    mean_frames: int,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Rescale a trajectory step by step so that its camera height above the road stays constant.
-
-    The step from frame j to frame j+1 (camera centres c_j, c_j+1) is scaled by
-    ``h_ref / sqrt(h(j) h(j+1))``, with h the smoothed height (`_smooth_log_heights`) and h_ref
-    the median of the measured heights, and the centres are re-integrated from the first one;
-    rotations are unchanged, and so is the trajectory's overall scale (up to the drift removed).
-
-    Args:
-        T_world_cam: (M, 4, 4) camera-to-world poses, in frame order.
-        frames: (M,) increasing frame indices of the poses.
-        heights: (M,) measured camera heights, map units, NaN where unmeasured.
-        median_frames: see `_smooth_log_heights`.
-        mean_frames: see `_smooth_log_heights`.
-
-    Returns:
-        The rescaled poses (M, 4, 4) and the (M - 1,) step factors.
-    """
-    log_h = _smooth_log_heights(frames, heights, median_frames, mean_frames)
-    log_ref = float(np.median(np.log(heights[np.isfinite(heights) & (heights > 0)])))
-    k = np.exp(log_ref - 0.5 * (log_h[:-1] + log_h[1:]))
-    c = T_world_cam[:, :3, 3]
-    out = T_world_cam.copy()
-    out[1:, :3, 3] = c[0] + np.cumsum(k[:, None] * np.diff(c, axis=0), axis=0)
-    return out, k
 
 
 def _calibrated_rotations(T_world_cam: np.ndarray, ratio_x: float, ratio_y: float) -> np.ndarray:
@@ -654,54 +506,7 @@ def _piece_at_calibrated_focal(piece: _Piece, focal0: tuple[float, float]) -> _P
         {i: T[j] for j, i in enumerate(frames)},
         dict(piece.n_tracked),
         piece.label,
-        dict(piece.heights),
         focal0,
-    )
-
-
-def _ground_scaled(piece: _Piece, median_frames: int, mean_frames: int) -> _Piece:
-    """`piece` with its camera height held constant (`_hold_ground_scale`), its heights with it.
-
-    A piece with fewer than 3 heights, or heights on fewer than a tenth of its frames, is
-    returned unchanged (logged): its road was too seldom seen to hold the scale by.
-    """
-    frames = np.array(sorted(piece.T_world_cam))
-    heights = np.array([piece.heights.get(int(i), np.nan) for i in frames])
-    n_measured = int(np.isfinite(heights).sum())
-    if n_measured < max(3, frames.size // 10):
-        logger.info(
-            "colmap: %s: camera height measured on %d of %d frames; scale left as mapped",
-            piece.label,
-            n_measured,
-            frames.size,
-        )
-        return piece
-    T = np.stack([piece.T_world_cam[int(i)] for i in frames])
-    T, k = _hold_ground_scale(
-        T, frames, heights, median_frames=median_frames, mean_frames=mean_frames
-    )
-    logger.info(
-        "colmap: %s: camera height held on %d of %d frames measured, steps scaled by %.3f-%.3f",
-        piece.label,
-        n_measured,
-        frames.size,
-        float(k.min()) if k.size else 1.0,
-        float(k.max()) if k.size else 1.0,
-    )
-    # a step scaled by k scales the map there by k: the heights follow (the reference's units)
-    scale = np.exp(-(_smooth_log_heights(frames, heights, median_frames, mean_frames)))
-    scale *= float(np.median(heights[np.isfinite(heights)]))
-    new_heights = {
-        int(i): float(scale[j] * piece.heights[int(i)])
-        for j, i in enumerate(frames)
-        if int(i) in piece.heights
-    }
-    return _Piece(
-        {int(i): T[j] for j, i in enumerate(frames)},
-        dict(piece.n_tracked),
-        piece.label,
-        new_heights,
-        piece.focal,
     )
 
 
@@ -975,55 +780,11 @@ def _focal_change(fx: float, fy: float, fx0: float, fy0: float) -> float:
     return max(abs(fx / fx0 - 1.0), abs(fy / fy0 - 1.0))
 
 
-def _image_heights(rec: object, o: ColmapOptions) -> dict[int, float]:
-    """Camera height above the road (`vo._ground.ground_height`) per registered frame of a model.
-
-    The road plane is fitted to the model's 3-D points observed in the frame, taken into the
-    frame's camera (x right, y down, z forward).
-
-    Args:
-        rec: a pycolmap reconstruction whose images are named by frame index.
-        o: the ``ground_*`` settings.
-
-    Returns:
-        Frame index -> height in the model's units, for the frames where a road plane was found.
-    """
-    point_ids = np.fromiter(rec.points3D.keys(), np.int64, len(rec.points3D))
-    if point_ids.size == 0:
-        return {}
-    order = np.argsort(point_ids)
-    point_ids = point_ids[order]
-    xyz = np.stack([rec.points3D[int(j)].xyz for j in point_ids])
-    heights = {}
-    for image in rec.images.values():
-        if not image.has_pose:
-            continue
-        i = int(Path(image.name).stem)
-        seen = np.array([p.point3D_id for p in image.get_observation_points2D()], np.int64)
-        if seen.size < o.ground_min_points:
-            continue
-        X = xyz[np.searchsorted(point_ids, seen)]
-        cam = image.cam_from_world().matrix()
-        height = ground_height(
-            X @ cam[:, :3].T + cam[:, 3],
-            np.random.default_rng(o.random_seed + i),
-            min_points=o.ground_min_points,
-            min_depression_deg=o.ground_min_depression_deg,
-            max_tilt_deg=o.ground_max_tilt_deg,
-            max_lateral_ratio=o.ground_max_lateral_ratio,
-            inlier_ratio=o.ground_inlier_ratio,
-        )
-        if height is not None:
-            heights[i] = height
-    return heights
-
-
 def _pieces_from_models(
     models: dict,
     label: str,
     focal0: tuple[float, float] | None = None,
     max_change: float = 0.5,
-    ground: ColmapOptions | None = None,
 ) -> list[_Piece]:
     """Camera-to-world poses per registered frame of each model.
 
@@ -1033,8 +794,6 @@ def _pieces_from_models(
         focal0: calibrated (fx, fy) in pixels; when given, a model whose camera's focal lengths
             changed by more than ``max_change`` (see `_focal_change`) is dropped as degenerate.
         max_change: see ``focal0``.
-        ground: when given, each piece's camera heights above the road are measured with its
-            ``ground_*`` settings (`_image_heights`).
     """
     pieces = []
     for key, rec in models.items():
@@ -1066,10 +825,9 @@ def _pieces_from_models(
             T[i] = np.linalg.inv(cam_from_world)
             n_tracked[i] = int(image.num_points3D)
         if T:
-            heights = _image_heights(rec, ground) if ground is not None else {}
             camera = next(iter(rec.cameras.values()))
             focal = (float(camera.focal_length_x), float(camera.focal_length_y))
-            pieces.append(_Piece(T, n_tracked, f"{label} model {key}", heights, focal))
+            pieces.append(_Piece(T, n_tracked, f"{label} model {key}", focal))
     return pieces
 
 
@@ -1191,17 +949,9 @@ def run_colmap(seq: Sequence, options: ColmapOptions) -> VoTrajectory:
                         f"chunk {c} [{a}, {b})",
                         focal0 if options.refine_intrinsics else None,
                         options.max_focal_change,
-                        options if options.ground_scale else None,
                     )
                     if options.calibrated_rotations and options.refine_intrinsics:
                         new = [_piece_at_calibrated_focal(p, focal0) for p in new]
-                    if options.ground_scale:
-                        new = [
-                            _ground_scaled(
-                                p, options.ground_median_frames, options.ground_mean_frames
-                            )
-                            for p in new
-                        ]
                     logger.info(
                         "colmap: chunk %d [%d, %d): %d model(s), %s frames registered",
                         c,

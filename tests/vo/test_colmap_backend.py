@@ -14,8 +14,6 @@ from vo._colmap_backend import (
     _calibrated_rotations,
     _chunks,
     _focal_change,
-    _hold_ground_scale,
-    _image_heights,
     _join_pieces,
     _order_image_ids,
     _pairs,
@@ -23,7 +21,6 @@ from vo._colmap_backend import (
     _piece_at_calibrated_focal,
     _pieces_from_models,
     _sim3_from_poses,
-    _smooth_log_heights,
     run_colmap,
 )
 from vo.errors import ReconstructionError
@@ -53,11 +50,6 @@ from vo.reconstruct import bridge_invalid_poses
         ("refine_intrinsics", "yes"),
         ("vocab_tree_path", 3),
         ("max_focal_change", 0.0),
-        ("ground_scale", 1),
-        ("ground_median_frames", 0),
-        ("ground_min_points", 2),
-        ("ground_max_tilt_deg", 90.0),
-        ("ground_inlier_ratio", -0.1),
     ],
 )
 def test_options_reject_bad_value_naming_field(field: str, value: object) -> None:
@@ -359,120 +351,6 @@ def test_generated_drive_from_rest_end_to_end(tmp_path: Path) -> None:
     # (0.0449 against 0.0448 %)
     assert err.rmse_pct < 0.1
     assert scale_consistency(traj.positions_m, ref) < 0.02
-
-
-# ---------------------------------------------------------------------------------------------
-# ground scale: the camera height above the road held constant
-
-
-def _road_in_camera(
-    rng: np.random.Generator, height: float, n: int = 60, noise: float = 0.0
-) -> np.ndarray:
-    """Road points (n, 3) ahead of a level camera `height` above it, plus clutter above the road.
-
-    `noise` is the road points' height scatter as a share of `height`.
-    """
-    road = np.c_[
-        rng.uniform(-2, 2, n),
-        height * (1.0 + noise * rng.standard_normal(n)),
-        rng.uniform(3, 15, n) * height,
-    ]
-    clutter = np.c_[rng.uniform(-1, 1, 20), rng.uniform(-0.5, 0.8, 20), rng.uniform(3, 10, 20)]
-    return np.vstack([road, clutter * height])
-
-
-def test_smooth_log_heights_ignores_outliers_and_gaps() -> None:
-    frames = np.arange(100)
-    heights = np.full(100, 2.0)
-    heights[[10, 11, 50]] = [2.6, 1.5, 9.0]  # wrong road planes
-    heights[60:75] = np.nan  # no road seen
-    out = _smooth_log_heights(frames, heights, median_frames=31, mean_frames=9)
-    np.testing.assert_allclose(out, np.log(2.0), atol=1e-12)
-    with pytest.raises(ReconstructionError, match="height"):
-        _smooth_log_heights(frames, np.full(100, np.nan), 31, 9)
-
-
-def test_hold_ground_scale_straightens_a_scale_creep() -> None:
-    """A drive whose map scale creeps 0.3 % per frame, with the road seen in that creeping scale."""
-    rng = np.random.default_rng(5)
-    n = 200
-    yaw = np.cumsum(np.r_[0.0, np.full(n - 1, 0.01)])  # a steady left curve
-    T_true = np.tile(np.eye(4), (n, 1, 1))
-    T_true[:, :3, :3] = Rotation.from_euler("y", -yaw[:, None]).as_matrix()
-    steps = np.c_[np.sin(-yaw[:-1]), np.zeros(n - 1), np.cos(yaw[:-1])]  # 1 m along the heading
-    T_true[1:, :3, 3] = np.cumsum(steps, axis=0)
-    creep = np.exp(0.003 * np.arange(n))  # map units per metre at each frame
-    T_est = T_true.copy()
-    T_est[1:, :3, 3] = np.cumsum(np.sqrt(creep[:-1] * creep[1:])[:, None] * steps, axis=0)
-    o = ColmapOptions()
-    heights = np.array(
-        [
-            _ground_height_of(creep[i] * _road_in_camera(rng, 1.65, noise=0.01), o, i)
-            for i in range(n)
-        ]
-    )
-    heights[rng.choice(n, 10, replace=False)] = np.nan  # frames without a road plane
-    out, k = _hold_ground_scale(T_est, np.arange(n), heights, median_frames=31, mean_frames=9)
-    np.testing.assert_array_equal(out[:, :3, :3], T_est[:, :3, :3])  # rotations untouched
-    length = np.linalg.norm(np.diff(out[:, :3, 3], axis=0), axis=1)
-    before = np.linalg.norm(np.diff(T_est[:, :3, 3], axis=0), axis=1)
-    assert before[-20:].mean() / before[:20].mean() > 1.7  # the creep
-    ratio = length / np.median(length)
-    # steady to 1 % (measured 0.41 %: the road points scatter 1 %, the ends have short windows)
-    assert np.abs(ratio - 1).max() < 0.01
-    assert k.shape == (n - 1,)
-
-
-def _ground_height_of(Xc: np.ndarray, o: ColmapOptions, i: int) -> float:
-    from vo._ground import ground_height
-
-    h = ground_height(
-        Xc,
-        np.random.default_rng(i),
-        min_points=o.ground_min_points,
-        min_depression_deg=o.ground_min_depression_deg,
-        max_tilt_deg=o.ground_max_tilt_deg,
-        max_lateral_ratio=o.ground_max_lateral_ratio,
-        inlier_ratio=o.ground_inlier_ratio,
-    )
-    return np.nan if h is None else h
-
-
-def test_image_heights_reads_the_road_under_each_registered_frame() -> None:
-    import pycolmap
-
-    rng = np.random.default_rng(6)
-    rec = _model(pycolmap, (700.0, 700.0), 0, 0)
-    road = _road_in_camera(rng, 1.65)  # in the first camera = world frame
-    for k in range(2):
-        pose = pycolmap.Rigid3d(pycolmap.Rotation3d(), np.array([0.0, 0.0, -2.0 * k]))
-        image = pycolmap.Image(
-            name=f"{40 + k:06d}.png",
-            keypoints=np.zeros((len(road), 2)),
-            camera_id=1,
-            image_id=k + 1,
-        )
-        rec.add_image_with_trivial_frame(image, pose)
-    for j, X in enumerate(road):
-        track = pycolmap.Track()
-        track.add_element(1, j)
-        track.add_element(2, j)
-        rec.add_point3D(X, track)
-    heights = _image_heights(rec, ColmapOptions())
-    assert sorted(heights) == [40, 41]  # the second camera 2 units ahead sees the same road
-    np.testing.assert_allclose([heights[40], heights[41]], [1.65, 1.65], rtol=1e-9)
-
-
-def test_join_pieces_carries_heights_in_the_base_units() -> None:
-    rng = np.random.default_rng(7)
-    truth = _poses_on_a_line(30, rng)
-    moved = _transform(_random_sim3(rng, 0.4), truth)  # piece b is mapped at 0.4x the scale
-    a = _Piece({i: truth[i] for i in range(20)}, dict.fromkeys(range(20), 1), "a")
-    a.heights = dict.fromkeys(range(20), 1.65)
-    b = _Piece({i: moved[i] for i in range(15, 30)}, dict.fromkeys(range(15, 30), 1), "b")
-    b.heights = dict.fromkeys(range(15, 30), 0.4 * 1.65)
-    joined, _ = _join_pieces([a, b], min_shared=3)
-    np.testing.assert_allclose([joined.heights[i] for i in range(30)], 1.65, rtol=1e-9)
 
 
 # ---------------------------------------------------------------------------------------------
