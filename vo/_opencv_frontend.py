@@ -680,6 +680,7 @@ class _FrontEnd:
         self.ground_heights: list[float] = []
         self.ground_ref: float | None = None
         self.ground_centre = np.zeros(3)  # camera centre of the last height measurement
+        self.ground_counts = {"keyframes": 0, "measured": 0, "rescaled": 0}  # for the run's log
         self.ground_rng = np.random.default_rng(options.seed)
 
     # -- features -------------------------------------------------------------------------------
@@ -1073,6 +1074,7 @@ class _FrontEnd:
         the next frame; its one-frame lag only moves KLT's first guess.)
         """
         o = self.o
+        self.ground_counts["keyframes"] += 1
         centre = -R.T @ t
         if self.ground_heights and np.linalg.norm(centre - self.ground_centre) < (
             _GROUND_MIN_TRAVEL * float(np.median(self.ground_heights))
@@ -1092,6 +1094,7 @@ class _FrontEnd:
         if height is None:
             return
         self.ground_centre = centre
+        self.ground_counts["measured"] += 1
         self.ground_heights = [*self.ground_heights[-(o.ground_window - 1) :], height]
         if len(self.ground_heights) < o.ground_window:
             return
@@ -1104,6 +1107,7 @@ class _FrontEnd:
         for kf in self.keyframes:
             kf.t = -kf.R @ (centre + c * (-kf.R.T @ kf.t - centre))
         self.ground_heights = [c * h for h in self.ground_heights]
+        self.ground_counts["rescaled"] += 1
         logger.debug(
             "ground height %.4g (reference %.4g): map scaled by %.4f", height, self.ground_ref, c
         )
@@ -1382,6 +1386,17 @@ def run_opencv(seq: Sequence, options: OpenCVOptions) -> VoTrajectory:
         len(fe.keyframes),
         n / max(elapsed, 1e-9),
     )
+    if options.ground_scale:
+        counts = fe.ground_counts
+        logger.info(
+            "opencv front end: camera height measured at %d of %d keyframes, map rescaled at %d%s",
+            counts["measured"],
+            counts["keyframes"],
+            counts["rescaled"],
+            ""
+            if fe.ground_ref is not None
+            else " (too few heights for a reference: scale not held)",
+        )
     return VoTrajectory(
         times_s=times_s.copy(),
         T_world_cam=T,
