@@ -1,9 +1,9 @@
 """The camera's height above the road plane, from 3-D points seen by a camera on a vehicle.
 
 A monocular map's scale creeps; the height of a camera fixed on a car or a robot does not, so the
-height measured in map units tracks the creep (on KITTI 05 with the OpenCV front end, its ratio
-to the true height follows the true scale to a few per cent per keyframe). Used by the OpenCV
-front end (`OpenCVOptions.ground_scale`).
+height measured in map units tracks the creep (KITTI 05 with the OpenCV front end: while the
+scale crept 15 %, the height in map units times the true metres per unit stayed at the camera's
+1.65 m within ~8 % per keyframe). Used by the OpenCV front end (`OpenCVOptions.ground_scale`).
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ def ground_height(
     (camera y points down) and within `max_lateral_ratio` x their median height of it sideways
     (the road ahead, not the kerbs, parked cars and facades beside it); a RANSAC plane whose
     normal lies within `max_tilt_deg` of the camera's y axis, with inliers within
-    `inlier_ratio` x their median height, is refitted by least squares
-    on its inliers; its distance from the camera centre is the height.
+    `inlier_ratio` x their median height, is refitted by least squares on its inliers; its
+    distance from the camera centre is the height.
 
     Args:
         Xc: (M, 3) map points in the camera frame (x right, y down, z forward).

@@ -17,7 +17,7 @@ _GROUND = {
 
 
 def _pitched(X: np.ndarray, pitch_deg: float) -> np.ndarray:
-    """Points of a level camera (x right, y down, z forward) seen by one pitched down."""
+    """Points of a level camera (x right, y down, z forward) in a camera pitched `pitch_deg`."""
     a = np.deg2rad(pitch_deg)
     Rx = np.array([[1, 0, 0], [0, np.cos(a), np.sin(a)], [0, -np.sin(a), np.cos(a)]])
     return X @ Rx.T
