@@ -491,10 +491,7 @@ class _HybridEpoch:
 
     def evaluate(self) -> tuple[float, Any]:
         m = self.model
-        if self.in_matlab_space:  # MATLAB's parameters themselves are the graph's leaves
-            self.mf_params, self.params = _premise_leaves(m)
-        else:
-            self.mf_params = m._stacked_mf_params()
+        self.mf_params, self.params = _premise_graph(m, self.in_matlab_space)
         mu = m._degrees_of(self.X, self.mf_params)  # the one graph the premise gradient needs
         self.check_degrees = None
         # without `grid_output`, the output needs (w, wbar) of the graph: formed once, and the
@@ -575,8 +572,17 @@ class _HybridEpoch:
             self.model._set_premise_values(self.mf_params, project=True)  # type: ignore[arg-type]
 
 
-def _premise_leaves(model: ANFIS) -> tuple[PremiseValues, list[Tensor]]:
-    """The model's MATLAB MF parameters as new autograd leaves, and the leaves in a list."""
+def _premise_graph(
+    model: ANFIS, in_matlab_space: bool
+) -> tuple[PremiseValues | None, list[Tensor]]:
+    """The MF parameters to evaluate the degrees with, and the leaves of the premise step.
+
+    In MATLAB's space the model's MATLAB MF parameters become new autograd leaves (returned
+    twice: as `_degrees_of` takes them and as a list); in the free space the parameters are
+    `_stacked_mf_params` (None: the stored ones) and the leaves the module's parameters.
+    """
+    if not in_matlab_space:
+        return model._stacked_mf_params(), model.premise_parameters()
     with torch.no_grad():
         values = model._premise_values()
     leaves = [v.requires_grad_() for v in _leaves_of(values)]
@@ -1156,17 +1162,12 @@ def _batched_hybrid_evaluate(
 
     The chosen ridges (B,) come with ridge="auto" (`check_data` = (X_check, y_check, weights));
     otherwise None. With `premise_space="matlab"` the gradients are those of the returned
-    MATLAB parameter leaves (`_premise_leaves`); with "free" those of the module parameters,
+    MATLAB parameter leaves (`_premise_graph`); with "free" those of the module parameters,
     and the values are None.
     """
     m = model
-    values: PremiseValues | None = None
-    if premise_space == "matlab":
-        values, premise = _premise_leaves(m)
-        params: PremiseValues | None = values
-    else:
-        premise = m.premise_parameters()
-        params = m._stacked_mf_params()
+    params, premise = _premise_graph(m, premise_space == "matlab")
+    values = params if premise_space == "matlab" else None
     mu = m._degrees_of(X, params)
     chosen = None
     with torch.no_grad():
@@ -1187,7 +1188,7 @@ def _batched_hybrid_evaluate(
 
 
 def _leaves_of(values: PremiseValues) -> list[Tensor]:
-    """The tensors of `values` in `_premise_leaves` order."""
+    """The tensors of `values` in the order of `_premise_graph`'s leaves."""
     if isinstance(values, Tensor):
         return [values]
     return [v for groups in values for v in groups.values()]
