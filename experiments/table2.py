@@ -26,7 +26,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import hydra
 import numpy as np
@@ -46,6 +46,9 @@ from experiments.config import (
 from experiments.pipeline import anfis_signals, load_sequence, prepare_drive
 from vo.artifacts import PROJECT_PACKAGES, code_digest, stage_key
 from vo.evaluation import mean_sd, paired_p_value
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 log = logging.getLogger(__name__)
 
@@ -112,6 +115,28 @@ def _check_split(
     if cfg.cv.blocked:
         return kfold_indices(n, k, shuffle=False, gap=gap_rows)[-1]
     return kfold_indices(n, k, seed=cfg.trainer.seed + fold)[0]
+
+
+_DRIVES: dict[str, Any] = {}
+"""Prepared drives per drive config (its YAML), kept for the process's next jobs."""
+
+
+def _shared_drive(cfg: Table2Config) -> Any:
+    """`prepare_drive` for the job's drive, once per process and drive config.
+
+    A worker runs several jobs of one drive; the stages it reads are cached on disk under
+    keys of these configs and of the code (fixed for the process), so the next job of the
+    same drive config reuses the loaded one instead of reading the caches again.
+    """
+    parts = (cfg.dataset, cfg.vo, cfg.signals, cfg.fusion)
+    key = "\n".join(OmegaConf.to_yaml(OmegaConf.structured(c)) for c in parts)
+    key += f"\n{cfg.paths.cache_dir}\n{cfg.paths.shared_data_dir}"
+    if key not in _DRIVES:
+        _DRIVES.clear()  # one drive at a time: a sweep has one, and a drive is megabytes
+        _DRIVES[key] = prepare_drive(
+            cfg.dataset, cfg.vo, cfg.signals, cfg.paths, cfg.fusion, progress=False
+        )
+    return _DRIVES[key]
 
 
 _BASELINES: dict[str, dict[str, np.ndarray]] = {}
@@ -268,7 +293,7 @@ def run_job(cfg: Table2Config, output_dir: str | Path | None = None) -> dict[str
     torch.set_num_threads(cfg.trainer.threads)
     retain_freed_memory()  # the epochs' temporaries stay in the heap (anfis_torch.memory)
     started = time.perf_counter()
-    drive = prepare_drive(cfg.dataset, cfg.vo, cfg.signals, cfg.paths, cfg.fusion, progress=False)
+    drive = _shared_drive(cfg)
     table = training_table(drive.signals, inputs=anfis_signals(cfg))
     X = torch.as_tensor(table.inputs, dtype=torch.float64)
     y = torch.as_tensor(table.target, dtype=torch.float64)
@@ -278,9 +303,10 @@ def run_job(cfg: Table2Config, output_dir: str | Path | None = None) -> dict[str
     folds = _fold_split(len(y), cfg, gap_rows)
     tb_root = folder / "tensorboard" if cfg.outputs.tensorboard else None
     trained = _train_folds(X, y, folds, cfg, tb_root, gap_rows)
-    per_fold = _evaluate_folds(cfg, folder, X, table.target, y_exact, folds, trained)
-    if tb_root is not None and cfg.outputs.plots:
-        _log_fold_figures(tb_root, [model for model, _ in trained])
+    per_fold = _evaluate_folds(folder, X, table.target, y_exact, folds, trained)
+    if cfg.outputs.plots:
+        title = f"{cfg.anfis.mf_type.value} x {cfg.anfis.n_mfs}, {len(folds)} folds"
+        _write_mf_figure([model for model, _ in trained], title, folder, tb_root)
     result = _job_result(cfg, per_fold, drive, table, folds, gap_rows)
     result["config_hash"] = digest
     if y_exact is not None:
@@ -310,7 +336,6 @@ def _reusable_result(cfg: Table2Config, folder: Path, digest: str) -> dict[str, 
 
 
 def _evaluate_folds(
-    cfg: Table2Config,
     folder: Path,
     X: torch.Tensor,
     target: np.ndarray,
@@ -321,10 +346,8 @@ def _evaluate_folds(
     """One result row per fold: held-out MAE (Eq. 9) against the target (and exact speed).
 
     A fold whose model gives non-finite outputs is recorded as diverged with a NaN MAE (the
-    cell shows it) rather than failing the whole job. Fold 0's MFs are plotted if asked.
+    cell shows it) rather than failing the whole job.
     """
-    from anfis_torch.plot import plot_mfs
-
     per_fold = []
     for f, ((train_idx, test_idx), (model, history)) in enumerate(zip(folds, trained, strict=True)):
         with torch.no_grad():
@@ -353,11 +376,6 @@ def _evaluate_folds(
         if y_exact is not None:
             row["mae_exact_m"], row["mae_exact_pct"] = _fold_mae(v_hat, y_exact[held_out])
         per_fold.append(row)
-        if f == 0 and cfg.outputs.plots:
-            out.save_figure(
-                plot_mfs(model, title=f"{cfg.anfis.mf_type.value} x {cfg.anfis.n_mfs}, fold 0"),
-                folder / "mfs_fold00.png",
-            )
     return per_fold
 
 
@@ -428,15 +446,62 @@ def _write_job(
     )
 
 
-def _log_fold_figures(tb_root: Path, models: list[Any]) -> None:
-    """The trained MFs of every fold as TensorBoard images (tag mfs/fold_XX)."""
-    from torch.utils.tensorboard import SummaryWriter
+MF_FIGURE = "mfs_folds.png"
+"""Every fold's trained MFs of a job, one figure (also in TensorBoard, tag `mfs/folds`)."""
 
-    from anfis_torch.plot import plot_mfs
 
-    with SummaryWriter(log_dir=str(tb_root / "figures")) as writer:
-        for f, model in enumerate(models):
-            writer.add_figure(f"mfs/fold_{f:02d}", plot_mfs(model), close=True)
+def _mf_figure(models: list[Any], title: str) -> Figure:
+    """The trained MFs of every fold in one figure: one panel per input (MATLAB `plotmf`).
+
+    Fold 0 is drawn bold and labelled, the other folds thin in the same colour per MF (one
+    line collection per MF), so a panel shows how far the folds' MFs spread. One figure per
+    configuration, its legends at a fixed place: drawing the axes, ticks and legends (and
+    matplotlib's search for a "best" legend place) is the cost of a figure, not its curves.
+    """
+    from matplotlib.collections import LineCollection
+    from matplotlib.figure import Figure
+
+    from anfis_torch.plot import mf_curves
+
+    spec = models[0].to_spec()
+    n_inputs = len(spec.inputs)
+    fig = Figure(figsize=(4.2 * n_inputs, 3.4), dpi=110)
+    axes = fig.subplots(1, n_inputs, squeeze=False)[0]
+    fig.subplots_adjust(left=0.22 / n_inputs, right=0.98, bottom=0.16, top=0.87, wspace=0.3)
+    for i, ax in enumerate(axes):
+        curves = [mf_curves(model, i) for model in models]
+        x0, degrees0, names = curves[0]
+        for j, name in enumerate(names):
+            colour = f"C{j % 10}"
+            others = [np.column_stack([x.numpy(), mu[j].numpy()]) for x, mu, _ in curves[1:]]
+            if others:
+                ax.add_collection(LineCollection(others, colors=colour, linewidths=0.6, alpha=0.45))
+            ax.plot(x0.numpy(), degrees0[j].numpy(), color=colour, linewidth=1.8, label=name)
+        ax.autoscale_view()
+        ax.set_xlabel(spec.inputs[i].name)
+        ax.set_ylabel("degree of membership")
+        ax.set_ylim(-0.02, 1.3)  # room for the legend row above the peaks
+        ax.legend(fontsize="x-small", loc="upper center", ncols=len(names), frameon=False)
+    fig.suptitle(f"{title} (bold: fold 0)")
+    return fig
+
+
+def _write_mf_figure(models: list[Any], title: str, folder: Path, tb_root: Path | None) -> None:
+    """Render the folds' MF figure once; write it as PNG and, with TensorBoard, as an image."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image
+
+    fig = _mf_figure(models, title)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    rgb = np.asarray(canvas.buffer_rgba())[..., :3].copy()  # (H, W, 3) uint8
+    fig.clear()
+    out.atomic_write(folder / MF_FIGURE, lambda tmp: Image.fromarray(rgb).save(tmp, format="png"))
+    if tb_root is not None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        with SummaryWriter(log_dir=str(tb_root / "figures")) as writer:
+            writer.add_image("mfs/folds", rgb, dataformats="HWC")
 
 
 def _log_hparams(tb_root: Path, result: dict[str, Any]) -> None:

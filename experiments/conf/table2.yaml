@@ -24,9 +24,12 @@ hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      # the lists of the `sweep` group, as Hydra sweeps ("trimf,trapmf,...")
+      # the lists of the `sweep` group, as Hydra sweeps ("trimf,trapmf,..."). The jobs start in
+      # this order (MF count outer, largest first): a job's cost grows with its rule count
+      # (n_mfs ** 3), so the costliest start first and the workers finish together
+      # (longest-processing-time first). The job folders and the table do not depend on it.
+      anfis.n_mfs: sort(${sweep_values:${sweep.n_mfs}},reverse=true)
       anfis.mf_type: ${sweep_values:${sweep.mf_types}}
-      anfis.n_mfs: ${sweep_values:${sweep.n_mfs}}
   sweep:
     # Fixed (not time-stamped) so that a rerun finds and skips finished jobs.
     dir: outputs/table2/${dataset.name}

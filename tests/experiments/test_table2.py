@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +17,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
+from PIL import Image
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
 from tensorboard.plugins.hparams import plugin_data_pb2
@@ -62,6 +65,7 @@ def sweep(tmp_path_factory: pytest.TempPathFactory, tiny_overrides: list[str]) -
     )
     assert done.returncode == 0, done.stderr[-3000:]
     assert "Callback" not in done.stderr, done.stderr[-3000:]  # the callbacks ran cleanly
+    (sweep_dir / "launch.log").write_text(done.stdout + done.stderr)
     return sweep_dir
 
 
@@ -107,7 +111,7 @@ def test_sweep_runs_every_configuration_and_gathers_the_table(sweep: Path) -> No
             folds = json.loads((job / "folds.json").read_text())
             assert folds["seed"] == 0 and folds["k"] == 2
             assert sorted(sum(folds["test_rows"], [])) == list(range(result["n_rows"]))
-            assert (job / "mfs_fold00.png").read_bytes().startswith(b"\x89PNG")
+            assert (job / table2.MF_FIGURE).read_bytes().startswith(b"\x89PNG")
 
 
 def test_event_files_hold_the_hparams_of_every_configuration(sweep: Path) -> None:
@@ -122,8 +126,29 @@ def test_event_files_hold_the_hparams_of_every_configuration(sweep: Path) -> Non
             assert {"rmse/train/0", "rmse/train/1", "rmse/check/0", "rmse/check/1"} <= tags
             images = EventAccumulator(str(job / "tensorboard" / "figures"))
             images.Reload()
-            assert set(images.Tags()["images"]) == {"mfs/fold_00", "mfs/fold_01"}
+            assert set(images.Tags()["images"]) == {"mfs/folds"}  # one figure, every fold
     assert seen == {(t, n) for t in TYPES for n in (3, 4)}
+
+
+def test_jobs_start_with_the_largest_rule_base(sweep: Path) -> None:
+    # Hydra's launcher logs "#k : overrides" in launch order; 4-MF jobs (64 rules) go first
+    launched = re.findall(r"#(\d+) : (.*)", (sweep / "launch.log").read_text())
+    n_mfs = [int(re.search(r"anfis\.n_mfs=(\d+)", o).group(1)) for _, o in launched]
+    assert [int(k) for k, _ in launched] == list(range(len(TYPES) * 2))
+    assert n_mfs == sorted(n_mfs, reverse=True) and set(n_mfs) == {3, 4}
+
+
+def test_the_mf_figure_is_rendered_once_for_png_and_tensorboard(sweep: Path) -> None:
+    for mf_type in TYPES:
+        job = sweep / f"{mf_type}_4"
+        png = np.asarray(Image.open(job / table2.MF_FIGURE).convert("RGB"))
+        images = EventAccumulator(str(job / "tensorboard" / "figures"))
+        images.Reload()
+        (event,) = images.Images("mfs/folds")
+        logged = np.asarray(Image.open(io.BytesIO(event.encoded_image_string)).convert("RGB"))
+        assert png.shape == logged.shape and png.shape[1] > png.shape[0]  # a row of panels
+        assert np.array_equal(png, logged)
+        assert (png < 250).any(axis=-1).mean() > 0.01  # something is drawn
 
 
 def test_rerun_skips_a_finished_job(
