@@ -3,12 +3,13 @@
 A Hydra multirun (`experiments/conf/table2.yaml`; the `sweep` group lists the values) over MF
 type x MFs per input. Before the jobs start, `Table2Callback.on_multirun_start` prepares the
 drive once (generation, reconstruction: both cached on disk), so every job only reads the caches
-and computes the signals. Each job runs k-fold cross-validation (`anfis_torch.train.kfold_indices`,
+(once per worker process) and computes the signals; the 4-MF jobs start first (the config says
+why). Each job runs k-fold cross-validation (`anfis_torch.train.kfold_indices`,
 seeded by `cv.seed`, the same folds for every configuration, so the per-fold errors are paired)
 of the ANFIS on the paper's training table of the whole drive, and writes `result.json`
 (per-fold MAE, mean, std), `folds.json` (the fold assignment), TensorBoard events per fold and an
-HParams entry, and MF plots. A rerun skips a job whose `result.json` was written for the same
-config and the same recording (fingerprint).
+HParams entry, and one figure of every fold's MFs (`mfs_folds.png`). A rerun skips a job whose
+`result.json` was written for the same config and the same recording (fingerprint).
 
 When the multirun ends, the callback gathers the jobs' results into `table2.md` / `table2.csv` in
 the sweep directory (`gather`, also `python -m experiments.table2 gather SWEEP_DIR`): rows MF type,
