@@ -223,14 +223,22 @@ def test_table2_sweeps_the_papers_mf_types_times_three_and_four(tmp_path: Path) 
     values = {o.key_or_group: list(o.sweep_iterator()) for o in parsed}
     assert values["anfis.mf_type"] == list(schema.PAPER_MF_TYPES)
     assert len(values["anfis.mf_type"]) == 8 and set(values["anfis.mf_type"]) <= set(MF_TYPES)
-    assert values["anfis.n_mfs"] == [3, 4]
+    assert values["anfis.n_mfs"] == [4, 3]  # the largest rule base first
+    assert list(params) == ["anfis.n_mfs", "anfis.mf_type"]  # MF count outer: 4-MF jobs first
     assert "now:" not in OmegaConf.to_container(cfg.hydra.sweep)["dir"]
 
 
 def test_the_sweep_group_sets_the_sweepers_values(tmp_path: Path) -> None:
     cfg = _compose("table2", ["sweep.mf_types=[gbellmf,trimf]", "sweep.n_mfs=[2]"], tmp_path)
     params = cfg.hydra.sweeper.params
-    assert (params["anfis.mf_type"], params["anfis.n_mfs"]) == ("gbellmf,trimf", "2")
+    parsed = OverridesParser.create().parse_overrides(
+        [f"{key}={value}" for key, value in params.items()]
+    )
+    values = {
+        o.key_or_group: list(o.sweep_iterator()) if o.is_sweep_override() else o.value()
+        for o in parsed
+    }
+    assert values == {"anfis.mf_type": ["gbellmf", "trimf"], "anfis.n_mfs": 2}
     with pytest.raises((ConfigCompositionException, ValidationError)):
         _compose("table2", ["sweep.mf_types=[foomf]"], tmp_path)
 
