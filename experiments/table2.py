@@ -764,9 +764,18 @@ class Table2Callback(Callback):
 
 @hydra.main(version_base=None, config_path=CONFIG_PATH, config_name="table2")
 def main(cfg: DictConfig) -> float:
-    """One job of the sweep; returns its mean cross-validated MAE."""
+    """One job of the sweep; returns its mean cross-validated MAE.
+
+    The job runs the imported `experiments.table2`, not this `__main__` copy: the joblib
+    launcher pickles a `__main__` function by value, with fresh copies of its globals, so the
+    per-process caches (`_DRIVES`, `_BASELINES`) would start empty in every job.
+    """
+    import importlib
+
+    module = importlib.import_module("experiments.table2")
     schema = to_schema(cfg)
-    result = run_job(schema, HydraConfig.get().runtime.output_dir)  # type: ignore[arg-type]
+    output_dir = HydraConfig.get().runtime.output_dir
+    result = module.run_job(schema, output_dir)
     return float(result["mae_mean_m"])
 
 
