@@ -283,42 +283,68 @@ def grid_normal_equations(
         >>> G.shape
         torch.Size([32, 32])
     """
-    n_in, k = normalized_degrees.shape[-2], normalized_degrees.shape[-1]
     x1 = torch.cat([X, torch.ones_like(X[..., :1])], dim=-1) if is_linear else None
-    cols = _pair_products(x1) if x1 is not None else torch.ones_like(X[..., :1])  # (..., N, Pc)
+    ty = y if sample_weight is None else y * sample_weight
+    if x1 is not None:
+        cols = x1.mT  # (..., n_cols, N)
+        pairs = _pair_products_t(cols)
+        tail = cols * ty.unsqueeze(-2)
+    else:
+        pairs = torch.ones_like(X[..., :1]).mT
+        tail = ty.unsqueeze(-2)
     if sample_weight is not None:
-        cols = cols * sample_weight.unsqueeze(-1)
+        pairs = pairs * sample_weight.unsqueeze(-2)
+    return _grid_normal_equations_t(normalized_degrees.movedim(-3, -1), pairs, tail)
+
+
+def _grid_normal_equations_t(
+    normalized_degrees: Tensor, column_pairs: Tensor, tail: Tensor
+) -> tuple[Tensor, Tensor]:
+    """`grid_normal_equations` with the samples on the last axis, from fixed column factors.
+
+    The layout (..., n_inputs, K, N) keeps every product and reduction on contiguous rows of
+    N samples (on the CPU several times faster than small trailing axes), and the two column
+    factors, fixed for a training run, are computed once by the caller.
+
+    Args:
+        normalized_degrees: (..., n_inputs, K, N) per-input normalised MF degrees.
+        column_pairs: (..., Pc, N) the pair products x1_c x1_d (c <= d, row-major) of the
+            consequent columns x1 = [x, 1] (linear; (..., 1, N) ones for constant ones), times
+            the sample weights.
+        tail: (..., n_cols, N) the columns times the (weighted) target: x1_c w y.
+
+    Returns:
+        (Gram (..., P, P), right-hand side (..., P)) as `grid_normal_equations`.
+    """
+    n_in, k = normalized_degrees.shape[-3], normalized_degrees.shape[-2]
+    n_cols = tail.shape[-2]
+    per_input = normalized_degrees.unbind(-3)  # each (..., K, N)
     left = None
+    first = None
     for i in range(n_in - 1):
-        pi = _pair_products(normalized_degrees[..., i, :])  # (..., N, Pk)
-        left = pi if left is None else (left.unsqueeze(-1) * pi.unsqueeze(-2)).flatten(-2)
-    if left is None:
-        left = torch.ones_like(X[..., :1])
-    last = _pair_products(normalized_degrees[..., n_in - 1, :])
-    right = (last.unsqueeze(-1) * cols.unsqueeze(-2)).flatten(-2)
-    H = left.transpose(-1, -2) @ right  # (..., Pk**(n-1), Pk * Pc)
-    index = _grid_gram_index(n_in, k, x1.shape[-1] if x1 is not None else 1, str(X.device))
+        pi = _pair_products_t(per_input[i])  # (..., Pk, N)
+        left = pi if left is None else _outer_t(left, pi)
+        first = per_input[i] if first is None else _outer_t(first, per_input[i])
+    right = _outer_t(_pair_products_t(per_input[-1]), column_pairs)  # (..., Pk Pc, N)
+    H = right.sum(dim=-1, keepdim=True).mT if left is None else left @ right.mT
+    index = _grid_gram_index(n_in, k, n_cols, str(tail.device))
     gram = H.flatten(-2)[..., index]
     # right-hand side: sum_n wbar_u x1_c y, split as H is: the outer product of the first
-    # n - 1 inputs' nbar against that of the last input's nbar and x1 y (no (N, R) wbar)
-    ty = y if sample_weight is None else y * sample_weight
-    tail = x1 * ty.unsqueeze(-1) if x1 is not None else ty.unsqueeze(-1)
-    first = torch.ones_like(X[..., :1])
-    for i in range(n_in - 1):
-        first = _outer_rows(first, normalized_degrees[..., i, :])
-    rhs = first.transpose(-1, -2) @ _outer_rows(normalized_degrees[..., n_in - 1, :], tail)
+    # n - 1 inputs' nbar against that of the last input's nbar and x1 y (no (R, N) wbar)
+    last = _outer_t(per_input[-1], tail)  # (..., K n_cols, N)
+    rhs = last.sum(dim=-1).unsqueeze(-2) if first is None else first @ last.mT
     return gram, rhs.flatten(-2)
 
 
-def _outer_rows(a: Tensor, b: Tensor) -> Tensor:
-    """Row-wise outer product, flattened: (..., m), (..., p) -> (..., m p), a's index slower."""
-    return (a.unsqueeze(-1) * b.unsqueeze(-2)).flatten(-2)
+def _outer_t(a: Tensor, b: Tensor) -> Tensor:
+    """Per sample n, the outer product of columns: (..., m, N), (..., p, N) -> (..., m p, N)."""
+    return (a.unsqueeze(-2) * b.unsqueeze(-3)).flatten(-3, -2)
 
 
-def _pair_products(v: Tensor) -> Tensor:
-    """v_a v_b for a <= b (row-major upper triangle): (..., m) -> (..., m (m + 1) / 2)."""
-    m = v.shape[-1]
-    return torch.cat([v[..., a : a + 1] * v[..., a:] for a in range(m)], dim=-1)
+def _pair_products_t(v: Tensor) -> Tensor:
+    """v_a v_b for a <= b (row-major upper triangle), per sample: (..., m, N) -> (..., Pm, N)."""
+    m = v.shape[-2]
+    return torch.cat([v[..., a : a + 1, :] * v[..., a:, :] for a in range(m)], dim=-2)
 
 
 @functools.lru_cache(maxsize=16)

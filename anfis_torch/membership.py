@@ -417,7 +417,7 @@ def _gaussmf_value_and_grad(x: Tensor, params: Tensor) -> tuple[Tensor, Tensor]:
     z = (x - c) / sigma
     f = torch.exp(-0.5 * z * z)
     fz = f * z / sigma
-    return f, torch.stack([fz * z, fz], dim=-1)
+    return f, torch.stack([fz * z, fz])
 
 
 def _gbellmf_value_and_grad(x: Tensor, params: Tensor) -> tuple[Tensor, Tensor]:
@@ -435,9 +435,16 @@ def _gbellmf_value_and_grad(x: Tensor, params: Tensor) -> tuple[Tensor, Tensor]:
     log_t = torch.log(torch.where(pos, t, 1.0))  # 0 at the centre
     at_centre = torch.heaviside(b.detach(), b.new_full((), 0.5))
     f = torch.where(pos, torch.sigmoid(log_t * -b), at_centre)
-    h = f - f * f  # f (1 - f); 0 at the centre (f = 1 for the valid b > 0)
-    two_b = 2.0 * b
-    grad = torch.stack([h * (two_b / a), -(h * log_t), h * two_b / torch.where(pos, d, 1.0)], -1)
+    # with minus h = f^2 - f (exactly -(f - f^2)) the three signs come out of -2b alone
+    minus_h = f * f - f  # -f (1 - f); 0 at the centre (f = 1 for the valid b > 0)
+    minus_two_b = b * -2.0
+    grad = torch.stack(
+        [
+            minus_h * (minus_two_b / a),
+            minus_h * log_t,
+            minus_h * minus_two_b / torch.where(pos, d, 1.0),
+        ]
+    )
     return f, grad
 
 
@@ -447,7 +454,7 @@ def _sigmf_value_and_grad(x: Tensor, params: Tensor) -> tuple[Tensor, Tensor]:
     d = x - c
     f = torch.sigmoid(a * d)
     h = f - f * f
-    return f, torch.stack([h * d, -(h * a)], dim=-1)
+    return f, torch.stack([h * d, -(h * a)])
 
 
 def _two_sigmoids(x: Tensor, params: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -456,13 +463,13 @@ def _two_sigmoids(x: Tensor, params: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     d1, d2 = x - c1, x - c2
     f1, f2 = torch.sigmoid(a1 * d1), torch.sigmoid(a2 * d2)
     h1, h2 = f1 - f1 * f1, f2 - f2 * f2
-    return f1, f2, torch.stack([h1 * d1, -(h1 * a1), h2 * d2, -(h2 * a2)], dim=-1)
+    return f1, f2, torch.stack([h1 * d1, -(h1 * a1), h2 * d2, -(h2 * a2)])
 
 
 def _psigmf_value_and_grad(x: Tensor, params: Tensor) -> tuple[Tensor, Tensor]:
     """:func:`psigmf` and its derivative: the product rule on the two sigmoids."""
     f1, f2, g = _two_sigmoids(x, params)
-    other = torch.stack([f2, f2, f1, f1], dim=-1)
+    other = torch.stack([f2, f2, f1, f1])
     return f1 * f2, g * other
 
 
@@ -473,8 +480,8 @@ def _dsigmf_value_and_grad(x: Tensor, params: Tensor) -> tuple[Tensor, Tensor]:
     """
     f1, f2, g = _two_sigmoids(x, params)
     diff = f1 - f2
-    sign = torch.sign(diff).unsqueeze(-1)
-    flip = g.new_tensor([1.0, 1.0, -1.0, -1.0])
+    sign = torch.sign(diff)
+    flip = g.new_tensor([1.0, 1.0, -1.0, -1.0]).view(4, *[1] * diff.ndim)
     return torch.abs(diff), g * flip * sign
 
 
@@ -492,7 +499,7 @@ def _gauss2mf_value_and_grad(x: Tensor, params: Tensor) -> tuple[Tensor, Tensor]
     f = f1 * f2
     g1 = torch.where(left, 0.0, f * z1 / s1)  # d f / d c1; d f / d sig1 = that times z1
     g2 = torch.where(right, 0.0, f * z2 / s2)
-    return f, torch.stack([g1 * z1, g1, g2 * z2, g2], dim=-1)
+    return f, torch.stack([g1 * z1, g1, g2 * z2, g2])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -649,8 +656,9 @@ class MFType:
         peak_fn: parameters -> a point where the degree is exactly 1, or None where the type
             only approaches 1 (``sigmf``, ``dsigmf``, ``psigmf``, ``gauss2mf`` with c1 > c2).
         value_and_grad: ``(x, params) -> (fn(x, params), d fn / d params)``, the derivative
-            with a trailing axis of size P, in closed form; None for the piecewise types, whose
-            derivative the hybrid trainer takes by autograd.
+            with a LEADING axis of size P (``(P, *fn's shape)``: one contiguous block per
+            parameter, so stacking them is a plain copy), in closed form; None for the
+            piecewise types, whose derivative the hybrid trainer takes by autograd.
     """
 
     name: str
@@ -791,6 +799,25 @@ class MFType:
                 inc = torch.where(inc > 2 * torch.finfo(f.dtype).tiny, inc, torch.zeros_like(inc))
                 cols.append(cols[i - 1] + inc)
         return torch.stack(cols, dim=-1)
+
+    def from_free_with_slope(self, free: Tensor) -> tuple[Tensor, Tensor | None]:
+        """:meth:`from_free` and, where that map acts column by column, its slope.
+
+        For the types without ordered break points (every role REAL, WIDTH or POSITIVE) each
+        parameter depends on its own free value only, so the Jacobian is the elementwise slope
+        ``d params / d free (..., P)`` (``sigmoid(free)`` for softplus columns, 0 where the
+        floor holds the value, 1 for REAL ones) and ``grad * slope`` is :meth:`free_vjp`'s
+        value; one softplus serves both. Other types return ``(from_free(free), None)``.
+        """
+        roles = self.roles
+        if not all(r in (ParamRole.REAL, ParamRole.WIDTH, ParamRole.POSITIVE) for r in roles):
+            return self.from_free(free), None
+        is_pos = _positive_columns(roles, free.device)
+        soft = _softplus(free)
+        floor = torch.finfo(free.dtype).tiny ** 0.5
+        params = torch.where(is_pos, torch.clamp(soft, min=floor), free)
+        slope = torch.where(is_pos, torch.sigmoid(free) * (soft >= floor), 1.0)
+        return params, slope
 
     def free_vjp(self, free: Tensor, grad: Tensor) -> Tensor:
         """The gradient in the free values from the gradient ``grad`` in MATLAB's parameters.

@@ -86,6 +86,9 @@ from anfis_torch.lstsq import (
     DEFAULT_RIDGE_GRID,
     RIDGE_TARGETS,
     RidgeTarget,
+    _grid_normal_equations_t,
+    _outer_t,
+    _pair_products_t,
     _solve_one,
     choose_ridge,
     default_ridge,
@@ -627,21 +630,31 @@ class _FusedHybridEpoch(_HybridEpoch):
         has_check = X_check is not None
         X_all = torch.cat([X, X_check]) if has_check else X  # type: ignore[list-item]
         self.y_all = torch.cat([y, y_check]) if has_check else y  # type: ignore[list-item]
-        self.x_all = X_all.unsqueeze(-1)  # (N + Nc, n_inputs, 1), against (n_inputs, K, P)
+        # samples on the last axis throughout (inputs, MFs, samples): every product and sum is
+        # then over contiguous rows of samples, where small trailing axes are slow on the CPU
+        self.x_all = X_all.mT.unsqueeze(-2)  # (n_inputs, 1, N + Nc), against (n_inputs, K, 1)
         self.is_linear = model.is_all_linear
         ones = torch.ones_like(X_all[:, :1])
-        self.cols_all = torch.cat([X_all, ones], dim=-1) if self.is_linear else ones
+        cols = torch.cat([X_all, ones], dim=-1) if self.is_linear else ones
+        self.cols = cols.mT.contiguous()  # (n_cols, N + Nc): [x, 1] (linear) or 1 (constant)
+        self.cols_all = cols  # (N + Nc, n_cols), for the checking part of ridge="auto"
         # rows 0 / 1: which samples are training / checking ones (both SSEs in one product)
         self.split = torch.zeros(2, X_all.shape[0], dtype=X.dtype, device=X.device)
         self.split[0, :n] = 1.0
         self.split[1, n:] = 1.0
+        self.train = slice(0, n) if has_check else slice(None)  # the training samples
         n_p = model.n_consequent_params
         self.uses_grid_gram = n * n_p * n_p >= _GRID_GRAM_MIN_WORK
+        if self.uses_grid_gram:  # the Grid Gram's column factors, fixed for the run
+            cols_t = self.cols[:, :n]
+            self.column_pairs = _pair_products_t(cols_t) if self.is_linear else cols_t
+            self.tail = cols_t * y
         self.frees = [module.free[self.mf_type.name] for module in model.mfs]
         # 0-d constants: a Python number in `torch.where` costs a tensor per call
         self.mid = torch.as_tensor(model.mid_range(y), dtype=X.dtype, device=X.device)
         self.zero = torch.zeros((), dtype=X.dtype, device=X.device)
         self.one = torch.ones((), dtype=X.dtype, device=X.device)
+        self.tiny = torch.finfo(X.dtype).tiny  # `has_fired`'s threshold
         self.outputs: Tensor | None = None  # (N + Nc,) outputs of the last evaluated model
         self.last_check_rmse = math.nan
         self.grad_parts: list[Tensor] = []
@@ -660,63 +673,73 @@ class _FusedHybridEpoch(_HybridEpoch):
         )
 
     def evaluate(self) -> float:
-        t, n = self.mf_type, self.n_train
+        t, n, tr = self.mf_type, self.n_train, self.train
         k, n_in = self.n_mfs, len(self.frees)
         with torch.no_grad():
             free = torch.stack(self.frees)  # (n_inputs, K, P)
-            params = t.from_free(free)
+            params, slope = t.from_free_with_slope(free)
+            p_col = params.unsqueeze(-2)  # (n_inputs, K, 1, P) against the samples
             if t.value_and_grad is not None:
-                mu, dmu = t.value_and_grad(self.x_all, params)
+                mu, dmu = t.value_and_grad(self.x_all, p_col)  # (n_in, K, M), (P, n_in, K, M)
             else:
-                mu, dmu = t.fn(self.x_all, params), None
-            s = mu.sum(dim=-1, keepdim=True)  # (N + Nc, n_inputs, 1)
-            s_safe = torch.where(s > 0, s, self.one)
-            fired = s.prod(dim=-2).squeeze(-1) > 0
-            nbar = mu / s_safe
-            per_input = nbar.unbind(-2)
+                mu, dmu = t.fn(self.x_all, p_col), None
+            s = mu.sum(dim=-2, keepdim=True)  # (n_inputs, 1, N + Nc)
+            # the total firing strength of a sample is prod_i s_i: where every one is a normal
+            # number (`has_fired`; the usual case, one check) no sample needs the unfired mask
+            total = s.prod(dim=0).squeeze(0)
+            if float(total.amin()) >= self.tiny:
+                fired = None
+            else:
+                fired = total > 0
+                s = torch.where(s > 0, s, self.one)
+            nbar = mu / s
+            per_input = nbar.unbind(0)  # each (K, N + Nc)
             prefix: list[Tensor] = [per_input[0]]  # prefix[i]: products over inputs 0..i
             needs_wbar = not self.uses_grid_gram or self.ridge.grid is not None
             for i in range(1, n_in if needs_wbar else n_in - 1):
-                prefix.append(_outer(prefix[-1], per_input[i]))
+                prefix.append(_outer_t(prefix[-1], per_input[i]))
             theta = self._solve(nbar, prefix[-1] if needs_wbar else None)
-            cols = self.cols_all
-            n_cols = cols.shape[-1]
+            cols = self.cols
+            n_cols = cols.shape[0]
             if n_in == 1:
-                q_last = cols @ theta.view(k, n_cols).T  # (N + Nc, K): the rule outputs
-                y_raw = _row_dot(q_last, per_input[0])
+                q_last = theta.view(k, n_cols) @ cols  # (K, N + Nc): the rule outputs
+                y_raw = (q_last * per_input[0]).sum(dim=0)
                 q = []
             else:
-                # grid_output's factorisation: E_i (N + Nc, K**(i+1)) is the rule outputs
+                # grid_output's factorisation: E_i (K**(i+1), N + Nc) is the rule outputs
                 # contracted with the inputs after i; Q_i = E_i contracted with those before
                 theta_r = theta.view(-1, k * n_cols)  # rows (j_0..j_{n-2}), cols (j_{n-1}, c)
-                e = _outer(per_input[-1], cols) @ theta_r.T
+                e = theta_r @ _outer_t(per_input[-1], cols)
                 q = [e]  # E_{n-2}, then E_{n-3}, ..., E_0
                 for i in range(n_in - 2, 0, -1):
-                    e = _row_matvec(e.view(e.shape[0], -1, k), per_input[i])
+                    e = (e.view(-1, k, e.shape[-1]) * per_input[i]).sum(dim=1)
                     q.append(e)
-                y_raw = _row_dot(e, per_input[0])
+                y_raw = (e * per_input[0]).sum(dim=0)
                 q.reverse()  # E_0, ..., E_{n-2}
-            out = torch.where(fired, y_raw, self.mid)
+            out = y_raw if fired is None else torch.where(fired, y_raw, self.mid)
             self.outputs = out
             err = out - self.y_all
             sse = self.split @ (err * err)  # (train, check)
-            err = err[:n]
-            # d sse / d mu (N, n_inputs, K), halved (the step is normalised); 0 for rows
+            err = err[tr]
+            # d sse / d mu (n_inputs, K, N), halved (the step is normalised); 0 for samples
             # where no rule fires (their output is a constant)
             for i in range(1, n_in - 1):
-                q[i] = _row_vecmat(prefix[i - 1][:n], q[i][:n].view(n, -1, k))
+                e_i = q[i][:, tr].view(-1, k, n)
+                q[i] = (prefix[i - 1][:, tr].unsqueeze(1) * e_i).sum(dim=0)
             if n_in == 1:
-                q.append(q_last[:n])
+                q.append(q_last[:, tr])
             else:
-                q[0] = q[0][:n]
-                v = (prefix[n_in - 2][:n] @ theta_r).view(n, k, n_cols)
-                q.append(_row_matvec(v, cols[:n]))
-            coef = torch.where(fired[:n], err, self.zero).view(n, 1, 1) / s_safe[:n]
-            g_mu = (torch.stack(q, dim=-2) - y_raw[:n].view(n, 1, 1)) * coef
+                q[0] = q[0][:, tr]
+                v = (theta_r.T @ prefix[n_in - 2][:, tr]).view(k, n_cols, n)
+                q.append((v * cols[:, tr]).sum(dim=1))
+            if fired is not None:
+                err = torch.where(fired[tr], err, self.zero)
+            coef = err / s[..., tr]  # (n_inputs, 1, N)
+            g_mu = (torch.stack(q) - y_raw[tr]) * coef
             if dmu is not None:
-                grad = (g_mu.unsqueeze(-1) * dmu[:n]).sum(dim=0)  # d sse / d params
+                grad = (dmu[..., tr] * g_mu).sum(dim=-1).permute(1, 2, 0)  # d sse / d params
                 if not self.in_matlab_space:
-                    grad = t.free_vjp(free, grad)
+                    grad = grad * slope if slope is not None else t.free_vjp(free, grad)
             else:
                 grad = self._autograd_premise_grad(free, params, g_mu)
             sse_train, sse_check, norm = torch.cat(
@@ -729,16 +752,22 @@ class _FusedHybridEpoch(_HybridEpoch):
         return math.sqrt(sse_train / n)
 
     def _solve(self, nbar: Tensor, wbar: Tensor | None) -> Tensor:
-        """The consequents' least squares (stored in the model); the solution (P,)."""
-        m, n = self.model, self.n_train
+        """The consequents' least squares (stored in the model); the solution (P,).
+
+        Args:
+            nbar: (n_inputs, K, N + Nc) normalised degrees.
+            wbar: (R, N + Nc) normalised firing strengths, or None (Grid Gram, fixed ridge).
+        """
+        m, tr = self.model, self.train
+        if wbar is not None:  # the transposed design matrix (P, N + Nc), rows (rule, column)
+            A_t = _outer_t(wbar, self.cols)
         if self.uses_grid_gram:
-            gram, rhs = grid_normal_equations(nbar[:n], self.X, self.y, is_linear=self.is_linear)
+            gram, rhs = _grid_normal_equations_t(nbar[..., tr], self.column_pairs, self.tail)
         else:
-            A = _outer(wbar[:n], self.cols_all[:n])  # type: ignore[index]
-            At = A.T
-            gram, rhs = At @ A, At @ self.y  # `normal_equations`, without its no_grad wrapper
+            A = A_t[:, tr]
+            gram, rhs = A @ A.T, A @ self.y  # `normal_equations`, without its no_grad wrapper
         if self.ridge.grid is not None:
-            A_c = _outer(wbar[n:], self.cols_all[n:])  # type: ignore[index]
+            A_c = A_t[:, self.n_train :].T
             choice = choose_ridge(gram, rhs, A_c, self.y_check, self.ridge.grid, pool=self.pool)
             theta = choice.theta
             self.ridge_used = float(choice.ridge)
@@ -754,11 +783,12 @@ class _FusedHybridEpoch(_HybridEpoch):
 
     def _autograd_premise_grad(self, free: Tensor, params: Tensor, g_mu: Tensor) -> Tensor:
         """The premise gradient by autograd through the MF layer (types with no closed form)."""
-        t, n = self.mf_type, self.n_train
+        t = self.mf_type
         with torch.enable_grad():
             leaf = (params if self.in_matlab_space else free).detach().requires_grad_()
             p = leaf if self.in_matlab_space else t.from_free(leaf)
-            (grad,) = torch.autograd.grad(t.fn(self.x_all[:n], p), leaf, g_mu)
+            degrees = t.fn(self.x_all[..., self.train], p.unsqueeze(-2))
+            (grad,) = torch.autograd.grad(degrees, leaf, g_mu)
         return grad
 
     def check_rmse(self) -> float:
@@ -783,26 +813,6 @@ class _FusedHybridEpoch(_HybridEpoch):
                 self.model.set_premise_values(values, project=True)
             else:
                 torch._foreach_add_(self.frees, self.grad_parts, alpha=-step_size / norm)
-
-
-def _outer(a: Tensor, b: Tensor) -> Tensor:
-    """Row-wise outer product, flattened: (..., m), (..., p) -> (..., m p), a's index slower."""
-    return (a.unsqueeze(-1) * b.unsqueeze(-2)).flatten(-2)
-
-
-def _row_vecmat(v: Tensor, M: Tensor) -> Tensor:
-    """Per row n: v[n] @ M[n], (N, a), (N, a, b) -> (N, b)."""
-    return (v.unsqueeze(-2) @ M).squeeze(-2)
-
-
-def _row_matvec(M: Tensor, v: Tensor) -> Tensor:
-    """Per row n: M[n] @ v[n], (N, a, b), (N, b) -> (N, a)."""
-    return (M @ v.unsqueeze(-1)).squeeze(-1)
-
-
-def _row_dot(a: Tensor, b: Tensor) -> Tensor:
-    """Per row n: a[n] . b[n], (N, a), (N, a) -> (N,)."""
-    return (a * b).sum(dim=-1)
 
 
 def _hybrid_epoch_class(model: ANFIS) -> type[_HybridEpoch]:

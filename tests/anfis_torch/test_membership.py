@@ -274,7 +274,8 @@ def test_value_and_grad_equals_the_function_and_its_autograd_derivative(name: st
     cotangent = torch.randn(f.shape, generator=torch.Generator().manual_seed(1), dtype=F64)
     leaf = p.clone().requires_grad_()
     (want,) = torch.autograd.grad(t.fn(x, leaf), leaf, cotangent)
-    got = (cotangent.unsqueeze(-1) * grad).sum(dim=0)
+    assert grad.shape == (t.n_params, *f.shape)
+    got = (cotangent * grad).sum(dim=1).T
     torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
 
 
@@ -288,6 +289,21 @@ def test_free_vjp_is_the_chain_rule_of_from_free(name: str) -> None:
     leaf = free.clone().requires_grad_()
     (want,) = torch.autograd.grad(t.from_free(leaf), leaf, cotangent)
     torch.testing.assert_close(t.free_vjp(free, cotangent), want, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("name", TYPES)
+def test_from_free_with_slope_gives_from_free_and_the_chain_rule_of_free_vjp(name: str) -> None:
+    t = MF_TYPES[name]
+    gen = torch.Generator().manual_seed(5)
+    free = 3.0 * torch.randn(30, t.n_params, generator=gen, dtype=F64)
+    free[0] = -800.0  # below the width floor: slope 0 there
+    cotangent = torch.randn(free.shape, generator=gen, dtype=F64)
+    params, slope = t.from_free_with_slope(free)
+    assert torch.equal(params, t.from_free(free))
+    elementwise = all(r.name in ("REAL", "WIDTH", "POSITIVE") for r in t.roles)
+    assert (slope is not None) == elementwise
+    if slope is not None:
+        assert torch.equal(cotangent * slope, t.free_vjp(free, cotangent))
 
 
 # --- module == function ------------------------------------------------------------------------
