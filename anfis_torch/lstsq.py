@@ -644,7 +644,7 @@ def _solve_one(gram: Tensor, rhs: Tensor, ridge: float) -> Tensor:
         scaled.diagonal(dim1=-2, dim2=-1).add_(ridge)
     rhs = rhs * inv
     factor, info = torch.linalg.cholesky_ex(scaled)
-    if bool(info.any()):
+    if bool(info) if info.ndim == 0 else bool(info.any()):
         _log.debug("cholesky failed (info=%s); falling back to a rank-revealing solve", info)
         return _robust_solve(scaled, rhs) / scale
     # the two triangular solves of `torch.cholesky_solve`, called directly: the same values

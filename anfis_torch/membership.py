@@ -92,10 +92,20 @@ def _safe(den: Tensor, ok: Tensor) -> Tensor:
     return torch.where(ok, den, torch.ones_like(den))
 
 
+@functools.lru_cache(maxsize=64)
+def _constant(value: float, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """A 0-d constant, made once per (value, dtype, device); never written to.
+
+    A Python number in `torch.where` or a fresh 0-d tensor costs a tensor per call, a good part
+    of an operation on the small tensors of the hybrid trainer's closed-form epoch.
+    """
+    return torch.tensor(value, dtype=dtype, device=device)
+
+
 def _softplus(z: Tensor) -> Tensor:
     """log(1 + exp(z)), exact to rounding for every z (torch's softplus is linear above 20)."""
     # logaddexp(z, 0) = max(z, 0) + log1p(exp(-|z|)): one fused op, exact and overflow-free.
-    return torch.logaddexp(z, z.new_zeros(()))
+    return torch.logaddexp(z, _constant(0.0, z.dtype, z.device))
 
 
 def _inv_softplus(y: Tensor) -> Tensor:
@@ -428,12 +438,13 @@ def _gbellmf_value_and_grad(x: Tensor, params: Tensor) -> tuple[Tensor, Tensor]:
     (as autograd differentiates :func:`gbellmf`).
     """
     a, b, c = _split(params, 3)
+    one = _constant(1.0, b.dtype, b.device)
     d = x - c
     u = d / a
     t = u * u
     pos = t > 0
-    log_t = torch.log(torch.where(pos, t, 1.0))  # 0 at the centre
-    at_centre = torch.heaviside(b.detach(), b.new_full((), 0.5))
+    log_t = torch.log(torch.where(pos, t, one))  # 0 at the centre
+    at_centre = torch.heaviside(b, _constant(0.5, b.dtype, b.device))
     f = torch.where(pos, torch.sigmoid(log_t * -b), at_centre)
     # with minus h = f^2 - f (exactly -(f - f^2)) the three signs come out of -2b alone
     minus_h = f * f - f  # -f (1 - f); 0 at the centre (f = 1 for the valid b > 0)
@@ -442,7 +453,7 @@ def _gbellmf_value_and_grad(x: Tensor, params: Tensor) -> tuple[Tensor, Tensor]:
         [
             minus_h * (minus_two_b / a),
             minus_h * log_t,
-            minus_h * minus_two_b / torch.where(pos, d, 1.0),
+            minus_h * minus_two_b / torch.where(pos, d, one),
         ]
     )
     return f, grad
@@ -816,7 +827,9 @@ class MFType:
         soft = _softplus(free)
         floor = torch.finfo(free.dtype).tiny ** 0.5
         params = torch.where(is_pos, torch.clamp(soft, min=floor), free)
-        slope = torch.where(is_pos, torch.sigmoid(free) * (soft >= floor), 1.0)
+        slope = torch.where(
+            is_pos, torch.sigmoid(free) * (soft >= floor), _constant(1.0, free.dtype, free.device)
+        )
         return params, slope
 
     def free_vjp(self, free: Tensor, grad: Tensor) -> Tensor:

@@ -642,7 +642,7 @@ class _FusedHybridEpoch(_HybridEpoch):
         self.split = torch.zeros(2, X_all.shape[0], dtype=X.dtype, device=X.device)
         self.split[0, :n] = 1.0
         self.split[1, n:] = 1.0
-        self.train = slice(0, n) if has_check else slice(None)  # the training samples
+        self.has_check = has_check
         n_p = model.n_consequent_params
         self.uses_grid_gram = n * n_p * n_p >= _GRID_GRAM_MIN_WORK
         if self.uses_grid_gram:  # the Grid Gram's column factors, fixed for the run
@@ -662,6 +662,14 @@ class _FusedHybridEpoch(_HybridEpoch):
         self.grad_norm = 0.0
         self.values: Tensor | None = None
 
+    def _training_part(self, t: Tensor) -> Tensor:
+        """The training samples (the first N on the last axis) of `t`.
+
+        Without checking data that is `t` itself, not a view: on small tensors each operation
+        counts.
+        """
+        return t[..., : self.n_train] if self.has_check else t
+
     @staticmethod
     def applies(model: ANFIS) -> bool:
         """Whether the model's rule base and MFs are of the kind this epoch handles."""
@@ -673,7 +681,7 @@ class _FusedHybridEpoch(_HybridEpoch):
         )
 
     def evaluate(self) -> float:
-        t, n, tr = self.mf_type, self.n_train, self.train
+        t, n, part = self.mf_type, self.n_train, self._training_part
         k, n_in = self.n_mfs, len(self.frees)
         with torch.no_grad():
             free = torch.stack(self.frees)  # (n_inputs, K, P)
@@ -720,24 +728,24 @@ class _FusedHybridEpoch(_HybridEpoch):
             self.outputs = out
             err = out - self.y_all
             sse = self.split @ (err * err)  # (train, check)
-            err = err[tr]
+            err = part(err)
             # d sse / d mu (n_inputs, K, N), halved (the step is normalised); 0 for samples
             # where no rule fires (their output is a constant)
             for i in range(1, n_in - 1):
-                e_i = q[i][:, tr].view(-1, k, n)
-                q[i] = (prefix[i - 1][:, tr].unsqueeze(1) * e_i).sum(dim=0)
+                e_i = part(q[i]).view(-1, k, n)
+                q[i] = (part(prefix[i - 1]).unsqueeze(1) * e_i).sum(dim=0)
             if n_in == 1:
-                q.append(q_last[:, tr])
+                q.append(part(q_last))
             else:
-                q[0] = q[0][:, tr]
-                v = (theta_r.T @ prefix[n_in - 2][:, tr]).view(k, n_cols, n)
-                q.append((v * cols[:, tr]).sum(dim=1))
+                q[0] = part(q[0])
+                v = (theta_r.T @ part(prefix[n_in - 2])).view(k, n_cols, n)
+                q.append((v * part(cols)).sum(dim=1))
             if fired is not None:
-                err = torch.where(fired[tr], err, self.zero)
-            coef = err / s[..., tr]  # (n_inputs, 1, N)
-            g_mu = (torch.stack(q) - y_raw[tr]) * coef
+                err = torch.where(part(fired), err, self.zero)
+            coef = err / part(s)  # (n_inputs, 1, N)
+            g_mu = (torch.stack(q) - part(y_raw)) * coef
             if dmu is not None:
-                grad = (dmu[..., tr] * g_mu).sum(dim=-1).permute(1, 2, 0)  # d sse / d params
+                grad = (part(dmu) * g_mu).sum(dim=-1).permute(1, 2, 0)  # d sse / d params
                 if not self.in_matlab_space:
                     grad = grad * slope if slope is not None else t.free_vjp(free, grad)
             else:
@@ -758,13 +766,13 @@ class _FusedHybridEpoch(_HybridEpoch):
             nbar: (n_inputs, K, N + Nc) normalised degrees.
             wbar: (R, N + Nc) normalised firing strengths, or None (Grid Gram, fixed ridge).
         """
-        m, tr = self.model, self.train
+        m, part = self.model, self._training_part
         if wbar is not None:  # the transposed design matrix (P, N + Nc), rows (rule, column)
             A_t = _outer_t(wbar, self.cols)
         if self.uses_grid_gram:
-            gram, rhs = _grid_normal_equations_t(nbar[..., tr], self.column_pairs, self.tail)
+            gram, rhs = _grid_normal_equations_t(part(nbar), self.column_pairs, self.tail)
         else:
-            A = A_t[:, tr]
+            A = part(A_t)
             gram, rhs = A @ A.T, A @ self.y  # `normal_equations`, without its no_grad wrapper
         if self.ridge.grid is not None:
             A_c = A_t[:, self.n_train :].T
@@ -787,7 +795,7 @@ class _FusedHybridEpoch(_HybridEpoch):
         with torch.enable_grad():
             leaf = (params if self.in_matlab_space else free).detach().requires_grad_()
             p = leaf if self.in_matlab_space else t.from_free(leaf)
-            degrees = t.fn(self.x_all[..., self.train], p.unsqueeze(-2))
+            degrees = t.fn(self._training_part(self.x_all), p.unsqueeze(-2))
             (grad,) = torch.autograd.grad(degrees, leaf, g_mu)
         return grad
 
