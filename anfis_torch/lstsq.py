@@ -43,7 +43,10 @@ depends on each input only through the UNORDERED pair {u_i, v_i} and on the colu
 {c, d}, so G is gathered from one small product H = L^T R, L = the row-wise Kronecker product
 of the pair products of inputs 1..n-1, R = that of input n and of [x, 1]. For 3 inputs with
 4 MFs and linear consequents, L and R have 100 columns: 100 x 100 x N multiply-adds instead of
-256 x 256 x N (6.5x fewer), and no N x 256 design matrix.
+256 x 256 x N (6.5x fewer), and no N x 256 design matrix. The work is done with the samples on
+the last axis (`_grid_normal_equations_t`, which the hybrid trainer calls with its column
+factors computed once per run), and L R^T is summed over blocks of samples whose L and R fit
+in the cache.
 
 `normal_equations` and `solve_normal_equations` are the two halves of `solve_consequents`;
 `fold_normal_equations` forms the k training systems of a k-fold split that shares one design

@@ -48,8 +48,10 @@ At the end the model holds the kept parameters; `History` records per-epoch erro
 Cost of a hybrid epoch: `fit` trains a full-grid model with one MF type for all inputs (what
 `ANFIS.from_data` builds) with no autograd graph at all: the premise gradient is taken in
 closed form (`_FusedHybridEpoch`; the MF derivatives from the registry's
-`MFType.value_and_grad`, autograd through the MF layer alone for the piecewise types), in a
-few dozen tensor operations per epoch, which is what small problems spend their time on.
+`MFType.value_and_grad`, autograd through the MF layer alone for the piecewise types), in
+about a hundred tensor operations per epoch, which is what small problems spend their time
+on, with the samples on the last axis of every tensor (small trailing axes are slow on the
+CPU).
 Otherwise the MF degrees are the only autograd graph (the least squares runs
 under `no_grad` on detached degrees, and the premise gradient is one backward pass through the
 factorised output of `anfis_torch.model.grid_output` where the rule base allows it); checking
@@ -603,14 +605,22 @@ class _FusedHybridEpoch(_HybridEpoch):
 
     where Q_i is the rule outputs contracted with the other inputs' nbar: the contraction with
     the inputs after i is `grid_output`'s factorisation (one matrix product for the last
-    input and [x, 1], then one batched matrix-vector product per input), that with the inputs
-    before i one more batched product with their outer product. With the registry's
-    closed-form MF derivative (`MFType.value_and_grad`) and the chain rule of the free
-    reparametrisation (`MFType.free_vjp`) the premise gradient then needs no autograd graph;
-    a type without one takes autograd through its MF layer alone. Training and checking rows
-    share one pass through the MF layer. The values are those of `_HybridEpoch` to rounding,
-    in a few dozen tensor operations instead of several hundred: on small problems the
-    operations' fixed cost, not their arithmetic, is the epoch's time.
+    input and [x, 1], then one contraction per input), that with the inputs before i one
+    more contraction with their outer product. With the registry's closed-form MF derivative
+    (`MFType.value_and_grad`) and the chain rule of the free reparametrisation
+    (`MFType.from_free_with_slope`, else `MFType.free_vjp`) the premise gradient then needs
+    no autograd graph; a type without one takes autograd through its MF layer alone. Training
+    and checking rows share one pass through the MF layer. The values are those of
+    `_HybridEpoch` to rounding, in about a hundred tensor operations instead of several
+    hundred: on small problems the operations' fixed cost, not their arithmetic, is the
+    epoch's time.
+
+    Every tensor of the epoch keeps the samples on its LAST axis ((n_inputs, K, N + Nc) for
+    the degrees, (R, N + Nc) for the firing strengths, (P, N + Nc) for the transposed design
+    matrix): products, sums over MFs or rules and the contraction with the MF derivative then
+    run over contiguous rows of samples. With the samples first, the small trailing axes (2-4
+    MFs, 2-5 columns, 2-3 MF parameters) make broadcasts, stacks and reductions 5-35x slower
+    per element on the CPU (docs/decisions.md).
     """
 
     def __init__(
