@@ -97,9 +97,11 @@ def _constant(value: float, dtype: torch.dtype, device: torch.device) -> Tensor:
     """A 0-d constant, made once per (value, dtype, device); never written to.
 
     A Python number in `torch.where` or a fresh 0-d tensor costs a tensor per call, a good part
-    of an operation on the small tensors of the hybrid trainer's closed-form epoch.
+    of an operation on the small tensors of the hybrid trainer's closed-form epoch. Made
+    outside inference mode, so that autograd may save it even when first asked for there.
     """
-    return torch.tensor(value, dtype=dtype, device=device)
+    with torch.inference_mode(False):
+        return torch.tensor(value, dtype=dtype, device=device)
 
 
 def _softplus(z: Tensor) -> Tensor:

@@ -534,3 +534,14 @@ def test_registry_table_has_one_row_per_type_from_the_registry() -> None:
         assert params == list(MF_TYPES[name].param_names)
         mid = MF_TYPES[name].init(0.0, 1.0, 3)[1]
         assert [float(v) for v in cells[2].strip("[]").split()] == pytest.approx(mid, rel=1e-3)
+
+
+def test_cached_constants_made_in_inference_mode_can_be_saved_by_autograd() -> None:
+    from anfis_torch.membership import _constant
+
+    with torch.inference_mode():
+        c = _constant(0.125, F64, torch.device("cpu"))  # a value no other code asks for
+    assert not c.is_inference()
+    x = torch.rand(3, dtype=F64, requires_grad=True)
+    (g,) = torch.autograd.grad(torch.logaddexp(x, c).sum(), x)
+    assert torch.isfinite(g).all()
