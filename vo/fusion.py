@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from vo.errors import VoError
-from vo.kalman import StepNoise, filter_steps, tune_noise
+from vo.kalman import MeasurementLikelihood, StepNoise, filter_steps, tune_noise
 from vo.signals import INPUT_NAMES, Signals, fill_index
 
 if TYPE_CHECKING:
@@ -437,21 +437,28 @@ def _rule_weights(model: Any, X: np.ndarray) -> np.ndarray:
     return layers.normalized.detach().to("cpu", torch.float64).numpy()
 
 
-@dataclass(frozen=True)
 class _RuleLikelihood:
-    """Per-step negative log-likelihood of the measurements under the rule-scaled filter.
+    """Negative log-likelihood of the measurements under the rule-scaled filter.
 
     ``theta`` is (log q, log r_vo, log r_tacho, the VO rules' constants, the tachometer
     rules' constants); ``w_vo`` (K, R_vo) and ``w_t`` (K, R_t) are the rules' normalised
     firing strengths (``w_t`` None without pulse times), ``floor`` the least r_tacho, m^2.
+    Each block of rows keeps the closed-form likelihood of the steps from 0 to its end
+    (:class:`vo.kalman.MeasurementLikelihood`), built once and evaluated for every ``theta``.
     """
 
-    z: np.ndarray
-    ok: np.ndarray
-    c: np.ndarray
-    w_vo: np.ndarray
-    w_t: np.ndarray | None
-    floor: float
+    def __init__(
+        self,
+        z: np.ndarray,
+        ok: np.ndarray,
+        c: np.ndarray,
+        w_vo: np.ndarray,
+        w_t: np.ndarray | None,
+        floor: float,
+    ) -> None:
+        self.z, self.ok, self.c = z, ok, c
+        self.w_vo, self.w_t, self.floor = w_vo, w_t, floor
+        self._prefixes: dict[int, MeasurementLikelihood] = {}
 
     def unpack(self, theta: np.ndarray) -> tuple[StepNoise, np.ndarray, np.ndarray | None]:
         """The base variances and the two rule bases' constants of ``theta``."""
@@ -462,21 +469,24 @@ class _RuleLikelihood:
         b = theta[3 + n_vo :] if self.w_t is not None else None
         return noise, a, b
 
-    def __call__(self, theta: np.ndarray, rows: slice) -> np.ndarray:
-        """The negative log-likelihood of each step of ``rows`` (filtered from step 0)."""
+    def _prefix(self, theta: np.ndarray, stop: int) -> float:
+        """The negative log-likelihood of steps 0 .. stop - 1."""
+        if stop not in self._prefixes:
+            self._prefixes[stop] = MeasurementLikelihood(
+                self.z[:stop], self.ok[:stop], self.c[:stop]
+            )
         noise, a, b = self.unpack(theta)
-        sv = _scales(self.w_vo[: rows.stop], a)
-        st = None if b is None or self.w_t is None else _scales(self.w_t[: rows.stop], b)
-        _, per_step = filter_steps(
-            self.z[: rows.stop],
-            self.ok[: rows.stop],
-            self.c[: rows.stop],
-            noise,
-            r_vo_scale=sv,
-            r_tacho_scale=st,
-            return_nll=True,
-        )
-        return per_step[rows]
+        r_vo = noise.r_vo * _scales(self.w_vo[:stop], a)
+        r_t = noise.r_tacho
+        if b is not None and self.w_t is not None:
+            r_t = r_t * _scales(self.w_t[:stop], b)
+        return self._prefixes[stop](noise.q, r_vo, r_t)
+
+    def __call__(self, theta: np.ndarray, rows: slice) -> float:
+        """The negative log-likelihood of the steps of ``rows`` (filtered from step 0)."""
+        start, stop = rows.start or 0, rows.stop
+        total = self._prefix(theta, stop)
+        return total - self._prefix(theta, start) if start > 0 else total
 
 
 def _pick_ridge(
@@ -496,18 +506,21 @@ def _pick_ridge(
         The ridge kept, each candidate's checking negative log-likelihood, and its ``theta``.
     """
     from scipy.optimize import minimize
+    from threadpoolctl import threadpool_limits
 
     candidates = {math.inf: plain}
-    for lam in ridges:
-        res = minimize(
-            lambda th, lam=lam: float(nll(th, fit_rows).sum()) + lam * float(th[3:] @ th[3:]),
-            plain,
-            method="L-BFGS-B",
-            options={"maxiter": 60},
-        )
-        candidates[lam] = res.x
+    # one BLAS thread: see vo.kalman.tune_noise
+    with threadpool_limits(1, user_api="blas"):
+        for lam in ridges:
+            res = minimize(
+                lambda th, lam=lam: nll(th, fit_rows) + lam * float(th[3:] @ th[3:]),
+                plain,
+                method="L-BFGS-B",
+                options={"maxiter": 60},
+            )
+            candidates[lam] = res.x
     if check_rows is not None:
-        scores = {lam: float(nll(th, check_rows).sum()) for lam, th in candidates.items()}
+        scores = {lam: nll(th, check_rows) for lam, th in candidates.items()}
         best = min(scores, key=lambda lam: scores[lam])
     else:
         scores, best = {}, min(candidates)

@@ -18,7 +18,9 @@ and two measurements:
   start is absorbed by the diffuse prior on d).
 
 The filter (:func:`filter_steps`) uses steps 0..k for step k, the smoother (``smooth=True``)
-the whole recording. The noise variances are tuned on a training part by :func:`tune_noise`.
+the whole recording. The noise variances are tuned on a training part by :func:`tune_noise`,
+which maximises the measurements' likelihood; :func:`measurement_nll` evaluates it in closed
+form (a banded least-squares problem) rather than by running the filter step by step.
 """
 
 from __future__ import annotations
@@ -28,7 +30,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["KalmanState", "StepFilter", "StepNoise", "filter_steps", "kalman_step", "tune_noise"]
+__all__ = [
+    "KalmanState",
+    "StepFilter",
+    "StepNoise",
+    "filter_steps",
+    "MeasurementLikelihood",
+    "kalman_step",
+    "measurement_nll",
+    "tune_noise",
+]
 
 _DIFFUSE = 1e6
 """Prior variance of the initial distance and step length (m^2): no prior knowledge."""
@@ -255,6 +266,178 @@ def filter_steps(
     return (v_out, np.array(nll)) if return_nll else v_out
 
 
+class MeasurementLikelihood:
+    """The measurements' negative log-likelihood of K fixed steps, as a function of the variances.
+
+    The same quantity as the sum of :func:`filter_steps`'s per-step terms (``return_nll``),
+    including its leaving out of the terms the diffuse prior makes meaningless (the first
+    tachometer reading, the first two VO steps), but in closed form: one banded Cholesky
+    solve instead of a Python loop over the steps. A likelihood fit calls it thousands of
+    times, so everything that does not depend on the variances is laid out once here.
+
+    The unknowns are the distances ``u = (d_-2, d_-1, d_0 .. d_K-1)`` (the step length is
+    ``v_k = d_k - d_k-1``), so each term of the model is a row of a weighted least-squares
+    problem in at most three neighbouring unknowns: the diffuse prior on ``d_-1`` and
+    ``v_-1``, the process steps ``w_k = d_k - 2 d_k-1 + d_k-2`` (variance q), the tachometer
+    ``c_k - d_k`` and the valid VO steps ``z_k - (d_k - d_k-1)``. The normal matrix ``A`` is
+    pentadiagonal, and the Gaussian marginal likelihood of the measurements (the filter's
+    prediction-error decomposition, without ``log 2 pi`` per measurement) is
+
+        2 nll = min_u J(u) + log|R| + log|A| + 2 log(diffuse) + K log q,
+
+    with J the weighted sum of squared residuals and R the measurement variances. The
+    unknowns are solved for relative to ``(0, 0, c)`` and J is summed from the residuals, so no
+    large cumulative distance cancels: this form is accurate to rounding, where the filter's
+    covariance update loses digits after the diffuse start. The terms the filter leaves out
+    are the likelihoods of steps 0 and 0..1, less that of 0..1 without its last VO step: three
+    tiny problems solved in the same banded system as independent blocks.
+
+    Example:
+        >>> z, ok, c = np.full(50, 0.5), np.ones(50, bool), 0.5 * np.arange(1, 51)
+        >>> nll = MeasurementLikelihood(z, ok, c)(1e-4, 1e-2, 1e-2)
+        >>> bool(np.isclose(nll, filter_steps(z, ok, c, StepNoise(1e-4, 1e-2, 1e-2),
+        ...                                   return_nll=True)[1].sum()))
+        True
+    """
+
+    def __init__(self, z_vo: np.ndarray, vo_valid: np.ndarray, tacho_distance_m: np.ndarray):
+        z, ok, c = _check(z_vo, vo_valid, tacho_distance_m)
+        self.k_steps = k = z.shape[0]
+        self._z, self._ok, self._c = z, ok, c
+        # blocks: all K steps (+), step 0 (-), steps 0..1 (-), steps 0..1 without VO 1 (+)
+        blocks = [(np.arange(k), ok, 1.0)]
+        if k >= 1:
+            blocks.append((np.arange(1), ok[:1], -1.0))
+        if k >= 2:
+            no_vo = ok[:2].copy()
+            no_vo[1] = False
+            blocks += [(np.arange(2), ok[:2], -1.0), (np.arange(2), no_vo, 1.0)]
+        src, ok_cat, d_idx, sign_step, sign_unknown, prior = [], [], [], [], [], []
+        offset = 0
+        for steps, block_ok, sign in blocks:
+            src.append(steps)
+            ok_cat.append(block_ok)
+            d_idx.append(offset + 2 + np.arange(steps.size))
+            sign_step.append(np.full(steps.size, sign))
+            sign_unknown.append(np.full(steps.size + 2, sign))
+            prior.append((offset, sign))
+            offset += steps.size + 2
+        n = offset
+        self._src = np.concatenate(src)
+        self._ok_cat = np.concatenate(ok_cat)
+        self._d = dk = np.concatenate(d_idx)
+        self._sign_step = np.concatenate(sign_step)
+        self._sign_unknown = np.concatenate(sign_unknown)
+        self._prior = prior
+        self._n_log_q = float(self._sign_step.sum())  # sum of the blocks' K, signed
+        self._n = n
+        centre = np.zeros(n)
+        centre[dk] = c[self._src]
+        self._e_w = -(centre[dk] - 2.0 * centre[dk - 1] + centre[dk - 2])
+        self._e_v = np.where(self._ok_cat, z[self._src] - (centre[dk] - centre[dk - 1]), 0.0)
+        # the process rows' pattern in the band and the right-hand side, per unit of 1 / q
+        self._proc = np.zeros((3, n))
+        self._rhs_w = np.zeros(n)
+        for shift, coef in ((2, 1.0), (1, -2.0), (0, 1.0)):
+            np.add.at(self._proc[0], dk - shift, coef * coef)
+            np.add.at(self._rhs_w, dk - shift, coef * self._e_w)
+        np.add.at(self._proc[1], dk - 2, -2.0)
+        np.add.at(self._proc[1], dk - 1, -2.0)
+        np.add.at(self._proc[2], dk - 2, 1.0)
+
+    def __call__(self, q: float, r_vo: float | np.ndarray, r_tacho: float | np.ndarray) -> float:
+        """The negative log-likelihood for process noise q and per-step variances, m^2.
+
+        Args:
+            q: process noise, m^2 (> 0).
+            r_vo: VO variance, scalar or (K,) per step (> 0 where the VO step is valid).
+            r_tacho: tachometer variance, scalar or (K,) per step (> 0).
+
+        Returns:
+            The sum over the K steps (0 for K = 0), as :func:`filter_steps` sums it; where the
+            normal matrix is not positive definite in floating point, the filter's own sum.
+        """
+        from scipy.linalg.lapack import dpbtrf, dpbtrs
+
+        if self.k_steps == 0:
+            return 0.0
+        k = self.k_steps
+        r_v = np.broadcast_to(np.asarray(r_vo, dtype=np.float64), (k,))[self._src]
+        r_t = np.broadcast_to(np.asarray(r_tacho, dtype=np.float64), (k,))[self._src]
+        ok, dk = self._ok_cat, self._d
+        iq, p = 1.0 / q, 1.0 / _DIFFUSE
+        r_v = np.where(ok, r_v, 1.0)
+        w_v = np.where(ok, 1.0 / r_v, 0.0)
+        w_t = 1.0 / r_t
+        band = iq * self._proc
+        band[0, dk] += w_t + w_v
+        band[0, dk - 1] += w_v
+        band[1, dk - 1] -= w_v
+        for offset, _ in self._prior:
+            band[0, offset] += p
+            band[0, offset + 1] += 2.0 * p
+            band[1, offset] -= p
+        rhs = iq * self._rhs_w
+        wz = w_v * self._e_v
+        rhs[dk] += wz
+        rhs[dk - 1] -= wz
+        chol, info = dpbtrf(band, lower=1)
+        if info != 0:
+            return self._filter_sum(q, r_vo, r_tacho)
+        u = dpbtrs(chol, rhs[:, None], lower=1)[0][:, 0]
+        r_w = self._e_w - (u[dk] - 2.0 * u[dk - 1] + u[dk - 2])
+        r_o = self._e_v - (u[dk] - u[dk - 1])
+        u_t = u[dk]
+        per_step = iq * r_w * r_w + w_v * r_o * r_o + w_t * u_t * u_t + np.log(r_t) + np.log(r_v)
+        total = self._sign_step @ per_step + self._sign_unknown @ (2.0 * np.log(chol[0]))
+        for offset, sign in self._prior:
+            total += sign * p * (u[offset + 1] ** 2 + (u[offset + 1] - u[offset]) ** 2)
+        nll = 0.5 * (total + self._n_log_q * math.log(q))
+        return float(nll) if math.isfinite(nll) else self._filter_sum(q, r_vo, r_tacho)
+
+    def _filter_sum(self, q: float, r_vo: float | np.ndarray, r_tacho: float | np.ndarray) -> float:
+        k = self.k_steps
+        r_v = np.broadcast_to(np.asarray(r_vo, dtype=np.float64), (k,))
+        r_t = np.broadcast_to(np.asarray(r_tacho, dtype=np.float64), (k,))
+        _, nll = filter_steps(
+            self._z,
+            self._ok,
+            self._c,
+            StepNoise(float(q), 1.0, 1.0),
+            r_vo_scale=np.where(self._ok, r_v, 1.0),
+            r_tacho_scale=np.array(r_t),
+            return_nll=True,
+        )
+        return float(nll.sum())
+
+
+def measurement_nll(
+    z_vo: np.ndarray,
+    vo_valid: np.ndarray,
+    tacho_distance_m: np.ndarray,
+    noise: StepNoise,
+    *,
+    r_vo_scale: np.ndarray | None = None,
+    r_tacho_scale: np.ndarray | None = None,
+) -> float:
+    """``filter_steps(..., return_nll=True)``'s per-step terms summed, in closed form.
+
+    One evaluation of :class:`MeasurementLikelihood` (build that once to evaluate many
+    variances on the same steps). The sum over steps ``a..b-1``, filtered from step 0, is
+    ``measurement_nll`` of the first b steps minus that of the first a.
+
+    Raises:
+        ValueError: As :func:`filter_steps`.
+    """
+    if not (noise.q > 0 and noise.r_vo > 0 and noise.r_tacho > 0):
+        raise ValueError(f"noise variances must be > 0, got {noise}")
+    like = MeasurementLikelihood(z_vo, vo_valid, tacho_distance_m)
+    k = like.k_steps
+    r_vo = _scaled(noise.r_vo, r_vo_scale, k, "r_vo_scale")
+    r_t = _scaled(noise.r_tacho, r_tacho_scale, k, "r_tacho_scale")
+    return like(float(noise.q), r_vo, r_t)
+
+
 def tune_noise(
     z_vo: np.ndarray,
     vo_valid: np.ndarray,
@@ -281,14 +464,15 @@ def tune_noise(
         The tuned variances.
     """
     from scipy.optimize import minimize
+    from threadpoolctl import threadpool_limits
 
     z, ok, c = _check(z_vo, vo_valid, tacho_distance_m)
     scale = max(float(np.median(z[ok])) if np.any(ok) else 1.0, 1e-3)
+    likelihood = MeasurementLikelihood(z, ok, c)
 
     def nll(log_params: np.ndarray) -> float:
         q, r_vo, r_t = np.exp(np.clip(log_params, -40.0, 20.0))
-        noise = StepNoise(float(q), float(r_vo), max(float(r_t), min_r_tacho, 1e-300))
-        return float(filter_steps(z, ok, c, noise, return_nll=True)[1].sum())
+        return likelihood(float(q), float(r_vo), max(float(r_t), min_r_tacho, 1e-300))
 
     grid = [
         (math.log(scale**2 * fq), math.log(scale**2 * fr), math.log(ft))
@@ -296,9 +480,12 @@ def tune_noise(
         for fr in (1e-4, 1e-3, 1e-2)
         for ft in (1e-6, 1e-4, 1e-2)
     ]
-    start = min(grid, key=lambda p: nll(np.array(p)))
-    res = minimize(
-        nll, np.array(start), method="Nelder-Mead", options={"xatol": 0.02, "maxfev": 300}
-    )
+    # one BLAS thread: the optimiser's vectors are tiny and the banded solves sequential, so
+    # more threads only add their synchronisation (ten times the work on a busy machine)
+    with threadpool_limits(1, user_api="blas"):
+        start = min(grid, key=lambda p: nll(np.array(p)))
+        res = minimize(
+            nll, np.array(start), method="Nelder-Mead", options={"xatol": 0.02, "maxfev": 300}
+        )
     q, r_vo, r_t = np.exp(np.clip(res.x, -40.0, 20.0))
     return StepNoise(float(q), float(r_vo), max(float(r_t), min_r_tacho))
