@@ -305,3 +305,45 @@ def test_fuzzy_kalman_fit_keeps_the_checking_block_unseen_and_round_trips(tmp_pa
     torch.save({"format": "other"}, tmp_path / "bad.pt")
     with pytest.raises(FusionError, match="not a fuzzy_kalman model"):
         FuzzyKalman.load(tmp_path / "bad.pt")
+
+
+class _FilterSum:
+    """The measurement likelihood summed step by step by the filter: how the fit evaluated it
+    before :class:`vo.kalman.MeasurementLikelihood` (the reference of the closed form)."""
+
+    def __init__(self, z, ok, c):
+        self.z, self.ok, self.c = z, ok, c
+
+    def __call__(self, q, r_vo, r_tacho):
+        from vo.kalman import StepNoise, filter_steps
+
+        k = self.z.shape[0]
+        r_v = np.where(self.ok, np.broadcast_to(r_vo, (k,)), 1.0)
+        _, nll = filter_steps(
+            self.z,
+            self.ok,
+            self.c,
+            StepNoise(float(q), 1.0, 1.0),
+            r_vo_scale=r_v,
+            r_tacho_scale=np.array(np.broadcast_to(r_tacho, (k,))),
+            return_nll=True,
+        )
+        return float(nll.sum())
+
+
+def test_fuzzy_kalman_fit_with_the_closed_form_likelihood_is_the_step_by_step_fit(monkeypatch):
+    pytest.importorskip("torch")
+    import vo.fusion
+    import vo.kalman
+
+    sig = _signals_with_inliers(900, vo_noise=0.003, seed=4)
+    fast, fast_report = FuzzyKalman.fit(sig, 600, smooth=True, ridges=(3.0,), gap_steps=15)
+    monkeypatch.setattr(vo.fusion, "MeasurementLikelihood", _FilterSum)
+    monkeypatch.setattr(vo.kalman, "MeasurementLikelihood", _FilterSum)
+    slow, slow_report = FuzzyKalman.fit(sig, 600, smooth=True, ridges=(3.0,), gap_steps=15)
+    assert fast.ridge == slow.ridge
+    for name, value in slow.noise.as_dict().items():
+        assert fast.noise.as_dict()[name] == pytest.approx(value, rel=0.02)
+    for ridge, score in slow_report["check_nll"].items():
+        assert fast_report["check_nll"][ridge] == pytest.approx(score, rel=1e-4)
+    np.testing.assert_allclose(fast(sig), slow(sig), rtol=0, atol=1e-4)

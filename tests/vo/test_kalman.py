@@ -1,9 +1,19 @@
 from __future__ import annotations
 
+import math
+from fractions import Fraction
+
 import numpy as np
 import pytest
 
-from vo.kalman import _DIFFUSE, StepNoise, filter_steps, tune_noise
+from vo.kalman import (
+    _DIFFUSE,
+    MeasurementLikelihood,
+    StepNoise,
+    filter_steps,
+    measurement_nll,
+    tune_noise,
+)
 from vo.metrics import per_step_mae
 
 
@@ -99,6 +109,66 @@ def test_likelihood_tuned_filter_and_smoother_beat_the_raw_vo_step():
     assert per_step_mae(smooth, v).mae_m < per_step_mae(filt, v).mae_m
 
 
+def _exact_filter_nll(z, valid, c, q, r_vo, r_tacho) -> float:
+    """The filter's likelihood sum with its states in exact rational arithmetic (an oracle:
+    the float filter loses digits in its covariance update after the diffuse start)."""
+    d, v, p_dd, p_dv, p_vv = (
+        Fraction(0),
+        Fraction(0),
+        Fraction(_DIFFUSE),
+        Fraction(0),
+        Fraction(_DIFFUSE),
+    )
+    q, total = Fraction(q), 0.0
+    for k in range(len(z)):
+        d = d + v
+        p_dd, p_dv, p_vv = p_dd + 2 * p_dv + p_vv + q, p_dv + p_vv + q, p_vv + q
+        s, innov = p_dd + Fraction(r_tacho[k]), Fraction(c[k]) - d
+        if k > 0:
+            total += 0.5 * (math.log(s) + float(innov * innov / s))
+        g_d, g_v = p_dd / s, p_dv / s
+        d, v = d + g_d * innov, v + g_v * innov
+        p_dd, p_dv, p_vv = p_dd - g_d * p_dd, p_dv - g_d * p_dv, p_vv - g_v * p_dv
+        if valid[k]:
+            s, innov = p_vv + Fraction(r_vo[k]), Fraction(z[k]) - v
+            if k > 1:
+                total += 0.5 * (math.log(s) + float(innov * innov / s))
+            g_d, g_v = p_dv / s, p_vv / s
+            d, v = d + g_d * innov, v + g_v * innov
+            p_dd, p_dv, p_vv = p_dd - g_d * p_dv, p_dv - g_d * p_vv, p_vv - g_v * p_vv
+    return total
+
+
+@pytest.mark.parametrize("r_tacho", [1e-6, 0.248**2 / 12])
+def test_closed_form_likelihood_is_the_filters_sum_to_rounding(r_tacho):
+    rng = np.random.default_rng(2)
+    v = _speed_profile(k=25)
+    z, valid, c = _measurements(v)
+    valid[[1, 7, 8]] = False
+    r_vo = 1e-4 * np.exp(rng.normal(0, 1, 25))
+    r_t = r_tacho * np.exp(rng.normal(0, 1, 25))
+    exact = _exact_filter_nll(z, valid, c, 1e-5, r_vo, r_t)
+    got = MeasurementLikelihood(z, valid, c)(1e-5, r_vo, r_t)
+    assert got == pytest.approx(exact, rel=1e-12, abs=1e-9)
+
+
+@pytest.mark.parametrize("k", [0, 1, 2, 3, 300])
+def test_closed_form_likelihood_matches_the_filter_on_every_prefix(k):
+    v = _speed_profile(k=max(k, 1))[:k]
+    z, valid, c = _measurements(v)
+    if k > 1:
+        valid[1] = False  # the skipped first VO steps include an invalid one
+    noise = StepNoise(q=1e-4, r_vo=1e-3, r_tacho=0.005)
+    scale = np.linspace(0.5, 3.0, k)
+    per_step = filter_steps(z, valid, c, noise, r_vo_scale=scale, return_nll=True)[1]
+    got = measurement_nll(z, valid, c, noise, r_vo_scale=scale)
+    # abs: the float filter's own rounding after its diffuse start (about 1e-9 here)
+    assert got == pytest.approx(per_step.sum(), rel=1e-9, abs=1e-7)
+    if k == 300:  # a block of steps is the difference of two prefixes
+        head = measurement_nll(z[:200], valid[:200], c[:200], noise, r_vo_scale=scale[:200])
+        assert got - head == pytest.approx(per_step[200:].sum(), rel=1e-9)
+
+
 def test_bad_inputs_are_refused():
     z = np.ones(5)
     with pytest.raises(ValueError, match="one shape"):
@@ -107,3 +177,5 @@ def test_bad_inputs_are_refused():
         filter_steps(z, np.ones(5, bool), np.ones(5), StepNoise(0, 1, 1))
     with pytest.raises(ValueError, match="r_vo_scale"):
         filter_steps(z, np.ones(5, bool), np.ones(5), StepNoise(1, 1, 1), r_vo_scale=-z)
+    with pytest.raises(ValueError, match="> 0"):
+        measurement_nll(z, np.ones(5, bool), np.ones(5), StepNoise(1, 0, 1))
