@@ -9,7 +9,7 @@ inliers), the table gives, in CPU time of this process:
 - one likelihood evaluation over the fit's 1174 fitting steps: the closed form
   (`vo.kalman.MeasurementLikelihood`, one banded Cholesky solve) and the filter's step-by-step
   sum (`vo.kalman.filter_steps(..., return_nll=True)`), and their ratio;
-- the whole fit, with the wall time and the machine's 1-minute load beside it.
+- the whole fit (its second call: the first imports torch), with the wall time and the machine's 1-minute load beside it.
 """
 
 from __future__ import annotations
@@ -64,6 +64,7 @@ def _cpu_us(fn, repeats: int) -> float:
 
 def main() -> int:
     sig = _signals()
+    FuzzyKalman.fit(sig, TRAIN_STEPS, smooth=True)  # not timed: the first call's imports
     c0, w0 = time.process_time(), time.perf_counter()
     _, report = FuzzyKalman.fit(sig, TRAIN_STEPS, smooth=True)
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
