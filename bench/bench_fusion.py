@@ -9,7 +9,8 @@ inliers), the table gives, in CPU time of this process:
 - one likelihood evaluation over the fit's 1174 fitting steps: the closed form
   (`vo.kalman.MeasurementLikelihood`, one banded Cholesky solve) and the filter's step-by-step
   sum (`vo.kalman.filter_steps(..., return_nll=True)`), and their ratio;
-- the whole fit (its second call: the first imports torch), with the wall time and the machine's 1-minute load beside it.
+- the whole fit (its second call: the first imports torch), with the wall time and the
+  machine's 1-minute load beside it.
 """
 
 from __future__ import annotations
