@@ -287,8 +287,11 @@ class MeasurementLikelihood:
 
     with J the weighted sum of squared residuals and R the measurement variances. The
     unknowns are solved for relative to ``(0, 0, c)`` and J is summed from the residuals, so no
-    large cumulative distance cancels: this form is accurate to rounding, where the filter's
-    covariance update loses digits after the diffuse start. The terms the filter leaves out
+    large cumulative distance cancels: against the filter run in exact arithmetic it agrees to
+    about 1e-10 (relative) for q in [1e-8, 1e-2], r_vo in [1e-9, 0.1] and r_tacho in
+    [1e-7, 1] m^2, where the float filter's covariance update loses up to 1e-6 after the diffuse
+    start. Far outside (one variance some 1e14 times another), forming the normal matrix
+    rounds the smaller terms away and either form may be off. The terms the filter leaves out
     are the likelihoods of steps 0 and 0..1, less that of 0..1 without its last VO step: three
     tiny problems solved in the same banded system as independent blocks.
 
