@@ -331,9 +331,7 @@ class MeasurementLikelihood:
         self._d = dk = np.concatenate(d_idx)
         self._sign_step = np.concatenate(sign_step)
         self._sign_unknown = np.concatenate(sign_unknown)
-        self._prior = prior
         self._n_log_q = float(self._sign_step.sum())  # sum of the blocks' K, signed
-        self._n = n
         centre = np.zeros(n)
         centre[dk] = c[self._src]
         self._e_w = -(centre[dk] - 2.0 * centre[dk - 1] + centre[dk - 2])
@@ -347,6 +345,14 @@ class MeasurementLikelihood:
         np.add.at(self._proc[1], dk - 2, -2.0)
         np.add.at(self._proc[1], dk - 1, -2.0)
         np.add.at(self._proc[2], dk - 2, 1.0)
+        # the diffuse prior's rows d_-1 and v_-1 = d_-1 - d_-2 of each block
+        self._first = np.array([offset for offset, _ in prior])
+        self._sign_block = np.array([sign for _, sign in prior])
+        p = 1.0 / _DIFFUSE
+        self._prior_band = np.zeros((3, n))
+        self._prior_band[0, self._first] += p
+        self._prior_band[0, self._first + 1] += 2.0 * p
+        self._prior_band[1, self._first] -= p
 
     def __call__(self, q: float, r_vo: float | np.ndarray, r_tacho: float | np.ndarray) -> float:
         """The negative log-likelihood for process noise q and per-step variances, m^2.
@@ -372,14 +378,10 @@ class MeasurementLikelihood:
         r_v = np.where(ok, r_v, 1.0)
         w_v = np.where(ok, 1.0 / r_v, 0.0)
         w_t = 1.0 / r_t
-        band = iq * self._proc
+        band = iq * self._proc + self._prior_band
         band[0, dk] += w_t + w_v
         band[0, dk - 1] += w_v
         band[1, dk - 1] -= w_v
-        for offset, _ in self._prior:
-            band[0, offset] += p
-            band[0, offset + 1] += 2.0 * p
-            band[1, offset] -= p
         rhs = iq * self._rhs_w
         wz = w_v * self._e_v
         rhs[dk] += wz
@@ -393,8 +395,8 @@ class MeasurementLikelihood:
         u_t = u[dk]
         per_step = iq * r_w * r_w + w_v * r_o * r_o + w_t * u_t * u_t + np.log(r_t) + np.log(r_v)
         total = self._sign_step @ per_step + self._sign_unknown @ (2.0 * np.log(chol[0]))
-        for offset, sign in self._prior:
-            total += sign * p * (u[offset + 1] ** 2 + (u[offset + 1] - u[offset]) ** 2)
+        u_1, u_2 = u[self._first + 1], u[self._first]  # d_-1, d_-2 of each block
+        total += p * (self._sign_block @ (u_1 * u_1 + (u_1 - u_2) ** 2))
         nll = 0.5 * (total + self._n_log_q * math.log(q))
         return float(nll) if math.isfinite(nll) else self._filter_sum(q, r_vo, r_tacho)
 
