@@ -650,8 +650,19 @@ def _write_exports(folder: Path, model: ANFIS, fuzzy: Any, cfg: PipelineConfig) 
 
 
 def _log_tensorboard(
-    log_dir: Path, cfg: PipelineConfig, model: ANFIS, metrics: dict[str, Any], table: str
+    log_dir: Path,
+    cfg: PipelineConfig,
+    model: ANFIS,
+    metrics: dict[str, Any],
+    table: str,
+    *,
+    mfs_png: Path | None = None,
 ) -> None:
+    """The comparison table, the trained MFs and the run's hyperparameters for TensorBoard.
+
+    ``mfs_png``: the MF plot already written (plots/mfs.png), logged as it is rather than drawn
+    a second time; None draws it.
+    """
     from torch.utils.tensorboard import SummaryWriter
 
     from anfis_torch.plot import plot_mfs
@@ -659,7 +670,14 @@ def _log_tensorboard(
     writer = SummaryWriter(log_dir=str(log_dir))
     try:
         writer.add_text("comparison", "```\n" + table + "\n```")
-        writer.add_figure("mfs", plot_mfs(model), close=True)
+        if mfs_png is not None:
+            from PIL import Image
+
+            with Image.open(mfs_png) as image:
+                pixels = np.asarray(image.convert("RGB"))
+            writer.add_image("mfs", pixels, dataformats="HWC")
+        else:
+            writer.add_figure("mfs", plot_mfs(model), close=True)
         test = metrics["test"]
         writer.add_hparams(
             {
@@ -867,12 +885,14 @@ def _write_outputs(
     _write_routes(folder, results["test"], "")
     _write_routes(folder, results["train"], "_train")
     exports = _write_exports(folder, model, trained.fuzzy_kalman, cfg)
+    mfs_png = None
     if cfg.outputs.plots:
-        _write_plots(
+        plots = _write_plots(
             folder / "plots", drive, model, results, k, min_firing=cfg.fusion.bounds.min_firing
         )
+        mfs_png = next(p for p in plots if p.name == "mfs.png")
     if tb_dir is not None:
-        _log_tensorboard(tb_dir, cfg, model, metrics, comparison)
+        _log_tensorboard(tb_dir, cfg, model, metrics, comparison, mfs_png=mfs_png)
     return exports
 
 

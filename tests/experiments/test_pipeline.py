@@ -129,12 +129,14 @@ def test_tensorboard_events_hold_the_training_curves(tiny_run) -> None:
     folder, _ = tiny_run
     events = sorted((folder / "tensorboard").rglob("events.out.tfevents.*"))
     assert events
-    tags = set()
+    tags, images = set(), set()
     for path in events:
         acc = EventAccumulator(str(path))
         acc.Reload()
         tags |= set(acc.Tags()["scalars"])
+        images |= set(acc.Tags()["images"])
     assert {"rmse/train", "rmse/check", "step_size"} <= tags
+    assert "mfs" in images  # the MF plot of plots/mfs.png
 
 
 def test_plots_are_non_empty_pngs(tiny_run) -> None:
