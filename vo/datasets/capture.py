@@ -468,9 +468,10 @@ class CaptureWriter:
     def image(self, index: int, image: np.ndarray, *, image_format: str = "png") -> None:
         """Write frame ``index`` (8-bit gray or BGR) as PNG (lossless) or JPEG (quality 95).
 
-        PNG is written with level-1 deflate, Huffman codes only and the "sub" filter: lossless
-        like any PNG, about twice as fast to write as zlib's default and smaller on noisy
-        frames.
+        PNG is written uncompressed (deflate level 0, no filter): lossless like any PNG. The
+        frames written here are the generators' noisy renders, which deflate shrinks by about
+        a third at many times the time to write and to read them (docs/decisions.md,
+        "generator speed").
 
         Raises:
             RecordingError: for another format, or when OpenCV cannot write it.
@@ -479,9 +480,8 @@ class CaptureWriter:
 
         if image_format == "png":
             params = [
-                *(cv2.IMWRITE_PNG_COMPRESSION, 1),
-                *(cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY),
-                *(cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB),
+                *(cv2.IMWRITE_PNG_COMPRESSION, 0),
+                *(cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE),
             ]
         elif image_format == "jpg":
             params = [cv2.IMWRITE_JPEG_QUALITY, 95]

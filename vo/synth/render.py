@@ -573,8 +573,8 @@ def _draw_quads(
         if warped.ndim == 3:
             cond &= warped[:, :, 1] >= 128
             warped = warped[:, :, 0]
-        np.copyto(image[y0:y1, x0:x1], warped, where=cond)
-        np.copyto(zroi, iz, where=cond)
+        cv2.copyTo(warped, mask, image[y0:y1, x0:x1])
+        cv2.copyTo(iz, mask, zroi)
 
 
 def _checked_camera(
