@@ -2,13 +2,14 @@
 
 `python -m bench.bench_synth [FRAMES]` prints a table:
 
-- "render only": `render_frame` alone over the drive's poses, in CPU time of this process (so
-  other load on the machine does not count), as ms per frame and the frames/s one core gives;
+- "stages": the generator's own frames (the default drive, seed 7) rendered, exposed (gain and
+  sensor noise) and written as PNG in this process, each stage in CPU ms per frame of this
+  process (so other load on the machine does not count);
 - "end to end": `vo.synth.generate` (scene build, render, noise, PNG writing, tachometer, GPS)
   with 1 worker and with one per core, in wall time and in CPU time of the process and its
   workers. Wall time counts the machine's other load, so the 1-minute load average and the
-  core count are printed beside it; on a shared machine judge by CPU ms per frame (one core
-  renders ``1000 / ms`` frames/s; N idle cores about N times that).
+  core count are printed beside it; on a shared machine judge by CPU ms per frame: N idle
+  cores render about ``N * 1000 / ms`` frames/s, the figure printed as "idle-core estimate".
 """
 
 from __future__ import annotations
@@ -19,39 +20,35 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
+from vo.datasets.capture import CaptureWriter
 from vo.synth import DriveConfig, generate
+from vo.synth import drive as _drive
 from vo.synth import scene as _scene
-from vo.synth.render import SimpleIntrinsics, render_frame
 
 TARGET_FPS = 60.0
 
 
-def _render_only(config: DriveConfig) -> tuple[float, float, int]:
-    """CPU ms per rendered frame, CPU s of the scene build, and the number of quads."""
+def _stages(config: DriveConfig, folder: Path) -> tuple[dict[str, float], int]:
+    """CPU ms per frame of each stage over the drive's frames, and the number of quads."""
+    c0 = time.process_time()
     layout = _scene.StreetLayout(block_m=config.block_m)
-    seed = config.seed
-    route = _scene.make_route(
-        config.duration_s * config.mean_speed_mps * 2.5 + 300.0,
-        layout,
-        np.random.default_rng([seed, 10]),
-    )
-    speed = _scene.SpeedSettings(mean_speed_mps=config.mean_speed_mps)
-    t, s = _scene.speed_profile(route, config.duration_s + 1, speed, np.random.default_rng(1))
-    times = np.arange(config.frames) / config.fps
-    T, s_img = _scene.camera_poses(
-        route, times, t, s, height_m=1.3, vibration_deg=0.3, rng=np.random.default_rng(2)
-    )
-    c0 = time.process_time()
-    street = _scene.build_street_scene(route, layout, seed=seed, upto_s_m=s_img[-1] + 250.0)
-    build_s = time.process_time() - c0
-    intr = SimpleIntrinsics(config.fx, config.fy, config.cx, config.cy, config.width, config.height)
-    c0 = time.process_time()
+    job = _drive._frame_job(folder, config, layout, _drive._plan_motion(config, layout))
+    ms = {"scene build (CPU s)": time.process_time() - c0}
+    writer = CaptureWriter(folder)
+    spent = {"render": 0.0, "exposure and noise": 0.0, "PNG encode and write": 0.0}
     for i in range(config.frames):
-        cells = street.visible_cells(T[i, :2, 3], config.z_far_m)
-        render_frame(street.scene, T[i], intr, visible_cells=cells, z_far=config.z_far_m)
-    return 1000.0 * (time.process_time() - c0) / config.frames, build_s, len(street.scene)
+        c0 = time.process_time()
+        img = job.render(i)
+        c1 = time.process_time()
+        img = job.exposed(i, img)
+        c2 = time.process_time()
+        writer.image(i, img, image_format=config.image_format)
+        c3 = time.process_time()
+        spent["render"] += c1 - c0
+        spent["exposure and noise"] += c2 - c1
+        spent["PNG encode and write"] += c3 - c2
+    ms.update({k: 1000.0 * v / config.frames for k, v in spent.items()})
+    return ms, len(job.street.scene)
 
 
 def _cpu_s() -> float:
@@ -72,24 +69,32 @@ def main(argv: list[str]) -> int:
     frames = int(argv[0]) if argv else 300
     config = DriveConfig(frames=frames, seed=7)
     cores = os.cpu_count() or 1
-    ms, build_s, quads = _render_only(config)
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "images").mkdir()
+        stages, quads = _stages(config, Path(tmp))
+    per_frame = sum(v for k, v in stages.items() if not k.endswith("(CPU s)"))
     rows = [
         ("frames", f"{frames}"),
         ("image size", f"{config.width}x{config.height}"),
         ("scene quads", f"{quads}"),
         ("cores", f"{cores}"),
-        ("scene build (CPU s)", f"{build_s:.2f}"),
-        ("render only (CPU ms/frame)", f"{ms:.1f} ({1000.0 / ms:.1f} frames/s per core)"),
     ]
+    rows += [
+        (f"stage: {k}" if k.endswith("(CPU s)") else f"stage: {k} (CPU ms/frame)", f"{v:.2f}")
+        for k, v in stages.items()
+    ]
+    rows.append(("stages together (CPU ms/frame)", f"{per_frame:.1f}"))
     for workers in sorted({1, cores}):
         wall, cpu, load = _end_to_end(config, workers)
-        fps = frames / wall
-        mark = "meets" if fps >= TARGET_FPS else "below"
+        fps, ms = frames / wall, 1000.0 * cpu / frames
+        idle = workers * 1000.0 / ms
+        mark = "meets" if idle >= TARGET_FPS else "below"
         rows += [
-            (f"end to end, {workers} worker(s) (CPU ms/frame)", f"{1000.0 * cpu / frames:.1f}"),
+            (f"end to end, {workers} worker(s) (CPU ms/frame)", f"{ms:.1f}"),
+            (f"end to end, {workers} worker(s) (frames/s, wall)", f"{fps:.1f} (load {load:.1f})"),
             (
-                f"end to end, {workers} worker(s) (frames/s, wall)",
-                f"{fps:.1f} ({mark} the {TARGET_FPS:.0f} frames/s target; load {load:.1f})",
+                f"end to end, {workers} worker(s) (idle-core estimate, frames/s)",
+                f"{idle:.1f} ({mark} the {TARGET_FPS:.0f} frames/s target)",
             ),
         ]
     width = max(len(k) for k, _ in rows)

@@ -4,6 +4,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -111,6 +112,21 @@ def test_capture_round_trip(tmp_path):
     assert exact.source == "exact"
     np.testing.assert_allclose(exact.positions_m, truth["enu_m"], atol=1e-9)
     np.testing.assert_allclose(exact.T_world_cam[0, :3, 2], [0, 1, 0], atol=1e-9)  # looks north
+
+
+def test_capture_writer_png_reads_back_the_exact_pixels(tmp_path):
+    from vo.datasets.capture import CaptureWriter
+
+    rng = np.random.default_rng(3)
+    gray = rng.integers(0, 256, size=(37, 53), dtype=np.uint8)
+    bgr = rng.integers(0, 256, size=(37, 53, 3), dtype=np.uint8)
+    writer = CaptureWriter(tmp_path)
+    writer.image(0, gray)
+    writer.image(1, bgr)
+    back_gray = cv2.imread(str(writer.image_path(0)), cv2.IMREAD_UNCHANGED)
+    back_bgr = cv2.imread(str(writer.image_path(1)), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(back_gray, gray)
+    np.testing.assert_array_equal(back_bgr, bgr)
 
 
 def test_capture_reads_gps_csv_and_colour_images(tmp_path):

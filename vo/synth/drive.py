@@ -420,28 +420,37 @@ class _FrameJob:
     t_rel: np.ndarray
     gain_phase: tuple[float, float]
 
-    def write_frames(self, start: int, stop: int) -> int:
-        """Render frames [start, stop) and write them; returns how many."""
+    def render(self, i: int) -> np.ndarray:
+        """Frame ``i`` as rendered: uint8 (height, width), before exposure and noise."""
         c = self.config
         intr = SimpleIntrinsics(c.fx, c.fy, c.cx, c.cy, c.width, c.height)
+        tt = float(self.t_rel[i])
+        poses = _scene.mover_poses(self.route, self.movers, tt, float(self.s_img[i]))
+        cells = self.street.visible_cells(self.T_world_cam[i, :2, 3], c.z_far_m)
+        return render_frame(
+            self.street.scene,
+            self.T_world_cam[i],
+            intr,
+            object_poses=poses,
+            visible_cells=cells,
+            z_far=c.z_far_m,
+        )
+
+    def exposed(self, i: int, img: np.ndarray) -> np.ndarray:
+        """Frame ``i`` as the camera gives it: the render with its exposure gain and noise."""
+        c, tt = self.config, float(self.t_rel[i])
+        gain = 1.0 + c.exposure_drift * (
+            0.7 * math.sin(2 * math.pi * tt / 23.0 + self.gain_phase[0])
+            + 0.3 * math.sin(2 * math.pi * tt / 7.0 + self.gain_phase[1])
+        )
+        return _postprocess(img, i, c, gain)
+
+    def write_frames(self, start: int, stop: int) -> int:
+        """Render frames [start, stop) and write them; returns how many."""
         writer = CaptureWriter(self.folder)
         for i in range(start, stop):
-            tt = float(self.t_rel[i])
-            poses = _scene.mover_poses(self.route, self.movers, tt, float(self.s_img[i]))
-            cells = self.street.visible_cells(self.T_world_cam[i, :2, 3], c.z_far_m)
-            img = render_frame(
-                self.street.scene,
-                self.T_world_cam[i],
-                intr,
-                object_poses=poses,
-                visible_cells=cells,
-                z_far=c.z_far_m,
-            )
-            gain = 1.0 + c.exposure_drift * (
-                0.7 * math.sin(2 * math.pi * tt / 23.0 + self.gain_phase[0])
-                + 0.3 * math.sin(2 * math.pi * tt / 7.0 + self.gain_phase[1])
-            )
-            writer.image(i, _postprocess(img, i, c, gain), image_format=c.image_format)
+            img = self.exposed(i, self.render(i))
+            writer.image(i, img, image_format=self.config.image_format)
         return stop - start
 
 
