@@ -559,7 +559,7 @@ def _draw_quads(
         iz = gv[y0:y1, None] * pb[j] + (gu[x0:x1] * pa[j] + pc[j])
         cond = mask.view(bool)
         cond &= iz > zroi
-        if not cond.any():
+        if not cv2.countNonZero(mask):
             continue  # hidden where it is drawn (its box shows farther things beside it)
         # the warp keeps the whole box: a smaller one changes the homography's rounding, and
         # with it a rare pixel (see docs/decisions.md, "generator speed")
