@@ -43,7 +43,10 @@ depends on each input only through the UNORDERED pair {u_i, v_i} and on the colu
 {c, d}, so G is gathered from one small product H = L^T R, L = the row-wise Kronecker product
 of the pair products of inputs 1..n-1, R = that of input n and of [x, 1]. For 3 inputs with
 4 MFs and linear consequents, L and R have 100 columns: 100 x 100 x N multiply-adds instead of
-256 x 256 x N (6.5x fewer), and no N x 256 design matrix.
+256 x 256 x N (6.5x fewer), and no N x 256 design matrix. The work is done with the samples on
+the last axis (`_grid_normal_equations_t`, which the hybrid trainer calls with its column
+factors computed once per run), and L R^T is summed over blocks of samples whose L and R fit
+in the cache.
 
 `normal_equations` and `solve_normal_equations` are the two halves of `solve_consequents`;
 `fold_normal_equations` forms the k training systems of a k-fold split that shares one design
@@ -64,6 +67,7 @@ from __future__ import annotations
 import enum
 import functools
 import logging
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -283,42 +287,87 @@ def grid_normal_equations(
         >>> G.shape
         torch.Size([32, 32])
     """
-    n_in, k = normalized_degrees.shape[-2], normalized_degrees.shape[-1]
     x1 = torch.cat([X, torch.ones_like(X[..., :1])], dim=-1) if is_linear else None
-    cols = _pair_products(x1) if x1 is not None else torch.ones_like(X[..., :1])  # (..., N, Pc)
+    ty = y if sample_weight is None else y * sample_weight
+    if x1 is not None:
+        cols = x1.mT  # (..., n_cols, N)
+        pairs = _pair_products_t(cols)
+        tail = cols * ty.unsqueeze(-2)
+    else:
+        pairs = torch.ones_like(X[..., :1]).mT
+        tail = ty.unsqueeze(-2)
     if sample_weight is not None:
-        cols = cols * sample_weight.unsqueeze(-1)
-    left = None
+        pairs = pairs * sample_weight.unsqueeze(-2)
+    return _grid_normal_equations_t(normalized_degrees.movedim(-3, -1), pairs, tail)
+
+
+def _grid_normal_equations_t(
+    normalized_degrees: Tensor, column_pairs: Tensor, tail: Tensor
+) -> tuple[Tensor, Tensor]:
+    """`grid_normal_equations` with the samples on the last axis, from fixed column factors.
+
+    The layout (..., n_inputs, K, N) keeps every product and reduction on contiguous rows of
+    N samples (on the CPU several times faster than small trailing axes), and the two column
+    factors, fixed for a training run, are computed once by the caller.
+
+    Args:
+        normalized_degrees: (..., n_inputs, K, N) per-input normalised MF degrees.
+        column_pairs: (..., Pc, N) the pair products x1_c x1_d (c <= d, row-major) of the
+            consequent columns x1 = [x, 1] (linear; (..., 1, N) ones for constant ones), times
+            the sample weights.
+        tail: (..., n_cols, N) the columns times the (weighted) target: x1_c w y.
+
+    Returns:
+        (Gram (..., P, P), right-hand side (..., P)) as `grid_normal_equations`.
+    """
+    n_in, k = normalized_degrees.shape[-3], normalized_degrees.shape[-2]
+    n_cols = tail.shape[-2]
+    per_input = normalized_degrees.unbind(-3)  # each (..., K, N)
+    pairs = [_pair_products_t(v) for v in per_input]  # each (..., Pk, N)
+    first = None
     for i in range(n_in - 1):
-        pi = _pair_products(normalized_degrees[..., i, :])  # (..., N, Pk)
-        left = pi if left is None else (left.unsqueeze(-1) * pi.unsqueeze(-2)).flatten(-2)
-    if left is None:
-        left = torch.ones_like(X[..., :1])
-    last = _pair_products(normalized_degrees[..., n_in - 1, :])
-    right = (last.unsqueeze(-1) * cols.unsqueeze(-2)).flatten(-2)
-    H = left.transpose(-1, -2) @ right  # (..., Pk**(n-1), Pk * Pc)
-    index = _grid_gram_index(n_in, k, x1.shape[-1] if x1 is not None else 1, str(X.device))
+        first = per_input[i] if first is None else _outer_t(first, per_input[i])
+    # H = L R^T over blocks of samples whose L and R (Kronecker products of the pair
+    # products) fit in about 1 MiB of cache together, instead of two (..., 100, N) arrays
+    # written out and read back (measured 2x on 9,800 samples x 3 inputs x 4 MFs)
+    n_left = math.prod(p.shape[-2] for p in pairs[:-1])
+    n_right = pairs[-1].shape[-2] * column_pairs.shape[-2]
+    n = tail.shape[-1]
+    block = max(64, _GRID_BLOCK_ELEMENTS // (n_left + n_right))
+    H = None
+    for start in range(0, n, block):
+        part = slice(start, start + block) if block < n else slice(None)
+        right = _outer_t(pairs[-1][..., part], column_pairs[..., part])  # (..., Pk Pc, n_b)
+        if n_in == 1:
+            h = right.sum(dim=-1, keepdim=True).mT
+        else:
+            left = pairs[0][..., part]
+            for p in pairs[1:-1]:
+                left = _outer_t(left, p[..., part])
+            h = left @ right.mT
+        H = h if H is None else H.add_(h)
+    index = _grid_gram_index(n_in, k, n_cols, str(tail.device))
     gram = H.flatten(-2)[..., index]
     # right-hand side: sum_n wbar_u x1_c y, split as H is: the outer product of the first
-    # n - 1 inputs' nbar against that of the last input's nbar and x1 y (no (N, R) wbar)
-    ty = y if sample_weight is None else y * sample_weight
-    tail = x1 * ty.unsqueeze(-1) if x1 is not None else ty.unsqueeze(-1)
-    first = torch.ones_like(X[..., :1])
-    for i in range(n_in - 1):
-        first = _outer_rows(first, normalized_degrees[..., i, :])
-    rhs = first.transpose(-1, -2) @ _outer_rows(normalized_degrees[..., n_in - 1, :], tail)
+    # n - 1 inputs' nbar against that of the last input's nbar and x1 y (no (R, N) wbar)
+    last = _outer_t(per_input[-1], tail)  # (..., K n_cols, N)
+    rhs = last.sum(dim=-1).unsqueeze(-2) if first is None else first @ last.mT
     return gram, rhs.flatten(-2)
 
 
-def _outer_rows(a: Tensor, b: Tensor) -> Tensor:
-    """Row-wise outer product, flattened: (..., m), (..., p) -> (..., m p), a's index slower."""
-    return (a.unsqueeze(-1) * b.unsqueeze(-2)).flatten(-2)
+def _outer_t(a: Tensor, b: Tensor) -> Tensor:
+    """Per sample n, the outer product of columns: (..., m, N), (..., p, N) -> (..., m p, N)."""
+    return (a.unsqueeze(-2) * b.unsqueeze(-3)).flatten(-3, -2)
 
 
-def _pair_products(v: Tensor) -> Tensor:
-    """v_a v_b for a <= b (row-major upper triangle): (..., m) -> (..., m (m + 1) / 2)."""
-    m = v.shape[-1]
-    return torch.cat([v[..., a : a + 1] * v[..., a:] for a in range(m)], dim=-1)
+def _pair_products_t(v: Tensor) -> Tensor:
+    """v_a v_b for a <= b (row-major upper triangle), per sample: (..., m, N) -> (..., Pm, N)."""
+    m = v.shape[-2]
+    return torch.cat([v[..., a : a + 1, :] * v[..., a:, :] for a in range(m)], dim=-2)
+
+
+# elements of one block of L and R in `_grid_normal_equations_t` (1 MiB in float64)
+_GRID_BLOCK_ELEMENTS = 1 << 17
 
 
 @functools.lru_cache(maxsize=16)
@@ -598,7 +647,7 @@ def _solve_one(gram: Tensor, rhs: Tensor, ridge: float) -> Tensor:
         scaled.diagonal(dim1=-2, dim2=-1).add_(ridge)
     rhs = rhs * inv
     factor, info = torch.linalg.cholesky_ex(scaled)
-    if bool(info.any()):
+    if bool(info) if info.ndim == 0 else bool(info.any()):
         _log.debug("cholesky failed (info=%s); falling back to a rank-revealing solve", info)
         return _robust_solve(scaled, rhs) / scale
     # the two triangular solves of `torch.cholesky_solve`, called directly: the same values
