@@ -21,6 +21,15 @@ longer than ``max_replay_frames`` are not revised beyond that many frames (bound
 time); there the route holds its heading (or follows the gyro / encoders) and differs from the
 offline bridge.
 
+Keyframe revisions. The front end's local mapping of a new keyframe (bundle adjustment and
+the rest) runs by default after the image's answer, in a worker thread, while the odometer
+waits for the next measurement (``mapping="deferred"``; ``"inline"`` maps first and answers
+later, in one thread). The keyframe image is then answered at its PnP pose
+(``is_provisional``); the next image joins the mapping, and its step is fused from the refined
+pose as a late pose is (``is_revised``), so from that image on the state is the one of
+``"inline"`` and of the pipeline, bit for bit. At the end of a recording :meth:`Odometer.finish`
+waits for the last mapping and answers the last image again.
+
 GPS never enters the estimate (the fusion is trained without it, STYLE.md §3); the last fix is
 passed through in each step for logging and evaluation.
 
@@ -53,7 +62,7 @@ from vo.signals import StepThreshold, TrailingScale, wrap_angle
 
 if TYPE_CHECKING:
     from vo.fusion import FuzzyKalman
-    from vo.reconstruct.opencv import FrameResult, OpenCVOptions
+    from vo.reconstruct.opencv import FrameResult, Mapping, OpenCVOptions
 
 __all__ = [
     "DiffDriveModel",
@@ -141,8 +150,11 @@ class OdometryStep:
         distance_m: fused distance since image 0, m.
         vo_status: the front end's outcome for this image (`FrameStatus` value, or "dropped").
         is_vo_valid: whether the step's VO inputs are measurements (else it is on the wheel).
-        is_revised: whether this image gave earlier frames a VO pose and the odometer fused
-            their steps again (the pose jumps to the revised route).
+        is_revised: whether this image gave earlier frames a VO pose, or a final one, and the
+            odometer fused their steps again (the pose jumps to the revised route).
+        is_provisional: whether this image's VO pose is the front end's PnP pose of a new
+            keyframe whose mapping (bundle adjustment) runs after this answer: the next image's
+            step is fused from the refined pose and says ``is_revised``.
         is_clipped: whether v_F was clipped to ``[0, max speed * step duration]``.
         gps_xz_m: the last GPS fix as received (not used by the estimate), or None.
     """
@@ -160,6 +172,7 @@ class OdometryStep:
     vo_status: str
     is_vo_valid: bool
     is_revised: bool = False
+    is_provisional: bool = False
     is_clipped: bool = False
     gps_xz_m: tuple[float, float] | None = None
 
@@ -185,6 +198,7 @@ class _Frame:
     status: str
     xz: tuple[float, float] | None = None  # VO position (measured or bridged), VO units
     is_valid: bool = False  # the VO pose is a measurement
+    is_final: bool = False  # ... and the front end will not revise it
     inliers: int = 0
     T: np.ndarray | None = None  # (4, 4) camera-to-world, measured frames only
 
@@ -248,6 +262,10 @@ class Odometer:
             (the fusion's own limit where one is given).
         max_replay_frames: the longest gap whose steps are fused again once the VO has poses
             for it (see the module docstring).
+        mapping: where the front end's keyframe mapping runs (`vo.reconstruct.opencv.Mapping`):
+            ``"deferred"`` (after the answer, in a worker thread: a keyframe image is answered
+            at its PnP pose, ``is_provisional``, and revised at the next image) or ``"inline"``
+            (before the answer, no thread). The revised steps are the same in both.
 
     Raises:
         OdometerError: on bad settings.
@@ -266,6 +284,7 @@ class Odometer:
         min_step_fraction: float = 0.05,
         max_speed_mps: float = 60.0,
         max_replay_frames: int = 300,
+        mapping: Mapping = "deferred",
     ) -> None:
         from vo.reconstruct.opencv import OpenCVOptions, OpenCVTracker, _thread_budget
 
@@ -286,7 +305,7 @@ class Odometer:
         # until close()
         self._budget = contextlib.ExitStack()
         self._budget.enter_context(_thread_budget(self.options))
-        self.tracker = OpenCVTracker(np.asarray(K, np.float64), dist, self.options)
+        self.tracker = OpenCVTracker(np.asarray(K, np.float64), dist, self.options, mapping=mapping)
         self._state = _Fusion(StepThreshold(min_step_fraction), TrailingScale(scale_window_steps))
         self._provisional: _Fusion | None = None
         self._log: list[_Frame] = []  # frames since the last one with a final VO pose
@@ -308,6 +327,7 @@ class Odometer:
         self._gps: tuple[float, float] | None = None
         self._last_time: dict[str, float] = {}
         self._n_images = 0
+        self._last: _Frame | None = None  # the last image's frame
 
     # -- construction from a pipeline run --------------------------------------------------------
 
@@ -490,8 +510,27 @@ class Odometer:
         revised = self._take(frame, result)
         live = {id(f) for f in self._log}
         self._frame_of = {j: f for j, f in self._frame_of.items() if id(f) in live}
+        self._last = frame
         state = self._provisional if self._provisional is not None else self._state
-        return self._answer(frame, state, revised)
+        return self._answer(frame, state, revised, result.is_provisional)
+
+    def finish(self) -> OdometryStep | None:
+        """Wait for the front end's pending keyframe mapping (the end of a recording).
+
+        Returns:
+            The last image's step again, fused from its refined pose (``is_revised``), if its
+            pose was provisional; else None.
+
+        Raises:
+            vo.reconstruct.opencv.MappingError: if that mapping failed.
+        """
+        located = self.tracker.flush()
+        if not any(j in self._frame_of for j in located) or self._last is None:
+            return None
+        self._revise(located)
+        revised = self._settle(None)
+        state = self._provisional if self._provisional is not None else self._state
+        return self._answer(self._last, state, revised, False)
 
     def _take(self, frame: _Frame, result: FrameResult) -> bool:
         """Fold the front end's result into the fusion; returns whether steps were revised."""
@@ -500,42 +539,61 @@ class Odometer:
         for j, count in result.n_inliers.items():
             if j in self._frame_of:
                 self._frame_of[j].inliers = count
-        for j, (R, t) in result.located.items():
+        self._revise(result.located)
+        if result.pose is not None:
+            frame.T, frame.is_valid = _invert(*result.pose), True
+            frame.is_final = not result.is_provisional
+            if result.is_provisional:  # fused now at its PnP pose, again once it is refined
+                frame.xz = (float(frame.T[0, 3]), float(frame.T[2, 3]))
+        self._log.append(frame)
+        return self._settle(frame)
+
+    def _revise(self, located: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
+        """Final poses the front end gives frames of the log only now (initialising, mapping)."""
+        from vo.reconstruct.opencv import _invert
+
+        for j, (R, t) in located.items():
             if j in self._frame_of:
                 f = self._frame_of[j]
-                f.T, f.is_valid = _invert(R, t), True
-        if result.pose is None:
-            self._log.append(frame)
+                f.T, f.is_valid, f.is_final = _invert(R, t), True, True
+
+    def _settle(self, current: _Frame | None) -> bool:
+        """Fuse the log up to its last frame with a final pose into the state.
+
+        Frames after that one (no pose yet, or a provisional one) are fused into a provisional
+        copy of the state, which answers until their poses are final. Returns whether frames
+        already answered (all but `current`) were fused again.
+        """
+        final = [n for n, f in enumerate(self._log) if f.is_final]
+        if not final:
             if self._provisional is None:
                 self._provisional = self._state.clone()
-            self._step(self._provisional, frame)
+            self._step(self._provisional, self._log[-1])
             if len(self._log) > self.max_replay_frames:
                 # too long a gap to revise: its oldest frame is final as it was fused
                 old = self._log.pop(0)
                 self._step(self._state, old)
             return False
-        frame.T, frame.is_valid = _invert(*result.pose), True
-        gap = self._log
-        self._log = []
-        if not gap and self._provisional is None:
-            frame.xz = (float(frame.T[0, 3]), float(frame.T[2, 3]))
-            self._step(self._state, frame)
-            self._anchor = frame
-            return False
-        # a pose after frames without one: bridge them as the batch run does, fuse them again
+        done, self._log = self._log[: final[-1] + 1], self._log[final[-1] + 1 :]
+        # a final pose after frames without one: bridge them as the batch run does
         from vo.reconstruct.types import bridge_invalid_poses
 
-        rows = ([self._anchor] if self._anchor is not None else []) + gap + [frame]
+        rows = ([self._anchor] if self._anchor is not None else []) + done
         valid = np.array([f.is_valid for f in rows])
         T = np.stack([f.T if f.T is not None else np.eye(4) for f in rows])
         T = bridge_invalid_poses(np.array([f.time_s for f in rows]), T, valid)
         for f, Tf in zip(rows, T, strict=True):
             f.xz = (float(Tf[0, 3]), float(Tf[2, 3]))
+        revised = any(f is not current for f in done)
         self._provisional = None
-        for f in [*gap, frame]:
+        for f in done:
             self._step(self._state, f)
-        self._anchor = frame
-        return bool(gap)
+        self._anchor = done[-1]
+        if self._log:
+            self._provisional = self._state.clone()
+            for f in self._log:
+                self._step(self._provisional, f)
+        return revised
 
     def _step(self, s: _Fusion, f: _Frame) -> None:
         """Fuse the step from `s.prev` to frame `f` into `s` (or start at image 0)."""
@@ -634,7 +692,7 @@ class Odometer:
             return v_tacho, False
         return out, clipped
 
-    def _answer(self, frame: _Frame, s: _Fusion, revised: bool) -> OdometryStep:
+    def _answer(self, frame: _Frame, s: _Fusion, revised: bool, provisional: bool) -> OdometryStep:
         last = s.last
         return OdometryStep(
             index=frame.index,
@@ -650,10 +708,18 @@ class Odometer:
             vo_status=frame.status,
             is_vo_valid=bool(last.get("valid", False)),
             is_revised=revised,
+            is_provisional=provisional,
             is_clipped=bool(last.get("clipped", False)),
             gps_xz_m=self._gps,
         )
 
     def close(self) -> None:
-        """Restore the OpenCV and BLAS thread settings made at construction."""
-        self._budget.close()
+        """Join and stop the front end's mapping thread; restore the OpenCV / BLAS settings.
+
+        Raises:
+            vo.reconstruct.opencv.MappingError: if the pending keyframe mapping failed.
+        """
+        try:
+            self.tracker.close()
+        finally:
+            self._budget.close()

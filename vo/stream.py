@@ -8,13 +8,23 @@ frame, so a crash keeps what was done):
 
 - ``route.tum``: the fused route (TUM: ``t x y z qx qy qz qw``, X and Z on the ground, y = 0);
 - ``steps.csv``: per image ``t, x, z, heading, v_fused, omega, v_tacho, v_vo_scaled, distance,
-  vo_status, vo_valid, revised, clipped, late`` (metres, radians).
+  vo_status, vo_valid, revised, provisional, clipped, late`` (metres, radians).
 
-At the end it prints the per-frame latency (p50 / p99 of the odometer's own time per image), the
-frames dropped for being late (``--realtime``: a frame whose time has passed by more than one
-frame period when the odometer is ready for it is not processed, and its step goes on the
-wheel), and, where the recording has ground truth, the fused route's error (rigid alignment,
-the final position's error as a share of the distance driven).
+At the end it prints the per-frame latency (p50 / p99), the frames dropped for being late, and,
+where the recording has ground truth, the fused route's error (rigid alignment, the final
+position's error as a share of the distance driven).
+
+Latency and drops (`feed`). As fast as it can, a frame's latency is the odometer's time for the
+image (`Odometer.add_image`), which includes waiting for the previous keyframe's mapping, as
+the frames follow each other with no pause for it to run in. With ``--realtime`` each image
+*arrives* at its recording time on the replay clock, and its latency is arrival -> fused
+output: any wait for the odometer to finish the previous frame and for the previous keyframe's
+mapping (run while the odometer waits for the image) counts. A frame whose time has passed by
+more than one frame period when the odometer is free to take it is dropped: it is not
+processed, and its step goes on the wheel.
+
+The odometer maps keyframes after its answer by default; ``--mapping inline`` maps before it (no
+thread; the revised steps are the same, see `vo.odometer`).
 
     python -m vo.stream ../shared/data/kitti00_f0-299 --simulate-wheel --out streamed
     python -m vo.stream DRIVE_DIR --model outputs/RUN/ --realtime
@@ -91,7 +101,9 @@ def feed(
         clock: seconds (for tests).
 
     Yields:
-        (step, seconds the odometer took for the image, whether it was dropped as late).
+        (step, latency s, whether it was dropped as late); the latency is the odometer's time
+        for the image, or with `realtime` the time from the image's arrival (its recording
+        time on the replay clock) to the step (module docstring).
     """
     frame_of = seq.frame if frames is None else frames
     times = np.asarray(seq.times_s, dtype=np.float64)
@@ -111,13 +123,13 @@ def feed(
         i = payload
         late = False
         if realtime:
-            due = start + (t - times[0])
+            due = start + (t - times[0])  # the image's arrival
             now = clock()
             if now < due:
                 time.sleep(due - now)
             late = clock() - due > period
         img = None if late else frame_of(i)
-        c0 = clock()
+        c0 = due if realtime else clock()
         step = odometer.add_image(t, img)
         yield step, clock() - c0, late
 
@@ -159,7 +171,7 @@ class StepWriter:
 
     COLUMNS = (
         "t,x,z,heading,v_fused,omega,v_tacho,v_vo_scaled,distance,vo_status,vo_valid,revised,"
-        "clipped,late"
+        "provisional,clipped,late"
     )
 
     def __init__(self, out_dir: Path) -> None:
@@ -177,8 +189,8 @@ class StepWriter:
         self.csv.write(
             f"{s.time_s:.6f},{s.x_m:.6f},{s.z_m:.6f},{s.heading_rad:.9f},{s.v_fused_m:.9f},"
             f"{s.omega_rad:.9f},{s.v_tacho_m:.9f},{s.v_vo_scaled_m:.9f},{s.distance_m:.6f},"
-            f"{s.vo_status},{int(s.is_vo_valid)},{int(s.is_revised)},{int(s.is_clipped)},"
-            f"{int(late)}\n"
+            f"{s.vo_status},{int(s.is_vo_valid)},{int(s.is_revised)},{int(s.is_provisional)},"
+            f"{int(s.is_clipped)},{int(late)}\n"
         )
         self.tum.flush()
         self.csv.flush()
@@ -195,14 +207,17 @@ class ReplayReport:
 
     Attributes:
         frames: images fed.
-        latency_p50_ms: median odometer time per image, ms.
+        latency_p50_ms: median latency per image, ms (`feed`: the odometer's time per image,
+            or arrival -> output in realtime).
         latency_p99_ms: 99th percentile, ms.
         dropped: frames dropped for being late (realtime only).
         wheel_only: steps bridged on the wheel.
         distance_m: fused distance, m.
         final_error_pct: the final position's error after a rigid alignment of the route to the
             ground truth, % of the ground truth's distance; None without ground truth.
-        route_xz_m: (N, 2) the fused route as it was reported, image by image.
+        route_xz_m: (N, 2) the fused route as it was reported, image by image; the last row
+            is the last image's revision where its keyframe mapping ended after the drive
+            (`Odometer.finish`; the files keep the first answer).
     """
 
     frames: int
@@ -224,7 +239,10 @@ def replay(
     frames: Callable[[int], np.ndarray] | None = None,
     on_step: Callable[[OdometryStep], None] | None = None,
 ) -> ReplayReport:
-    """Replay `seq` through `odometer`, write the outputs to `out_dir` (if given), report."""
+    """Replay `seq` through `odometer`, write the outputs to `out_dir` (if given), report.
+
+    `on_step` gets each image's step as it is answered (one per image).
+    """
     writer = StepWriter(Path(out_dir)) if out_dir is not None else None
     latencies: list[float] = []
     route: list[tuple[float, float]] = []
@@ -241,6 +259,10 @@ def replay(
             if on_step is not None:
                 on_step(step)
             last = step
+        revised = odometer.finish()
+        if revised is not None:
+            route[-1] = (revised.x_m, revised.z_m)
+            last = revised
     finally:
         if writer is not None:
             writer.close()
@@ -281,12 +303,20 @@ def main(argv: list[str] | None = None) -> int:
     """Command line (see the module docstring)."""
     import os
 
+    from vo.reconstruct.opencv import MAPPINGS
+
     parser = argparse.ArgumentParser(prog="python -m vo.stream", description=__doc__)
     parser.add_argument("recording", type=Path, help="a recording folder (any supported layout)")
     parser.add_argument("--model", type=Path, default=None, help="a pipeline run folder")
     parser.add_argument("--realtime", action="store_true", help="at the recording's pace")
     parser.add_argument("--out", type=Path, default=Path("streamed"), help="output folder")
     parser.add_argument("--layout", default=None, help="force a reader (capture, kitti, ...)")
+    parser.add_argument(
+        "--mapping",
+        choices=MAPPINGS,
+        default="deferred",
+        help="keyframe mapping after the answer (a worker thread) or before it",
+    )
     parser.add_argument(
         "--simulate-wheel",
         action="store_true",
@@ -299,13 +329,16 @@ def main(argv: list[str] | None = None) -> int:
     seq = open_sequence(args.recording, layout=args.layout)
     if seq.wheel is None and args.simulate_wheel:
         seq = seq.with_simulated_wheel(rng=np.random.default_rng(0))
-    odometer = odometer_for(seq, args.model)
-    report = replay(seq, odometer, out_dir=args.out, realtime=args.realtime)
-    odometer.close()
+    odometer = odometer_for(seq, args.model, mapping=args.mapping)
+    try:
+        report = replay(seq, odometer, out_dir=args.out, realtime=args.realtime)
+    finally:
+        odometer.close()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"frames: {report.frames} ({seq.intrinsics.width}x{seq.intrinsics.height})")
     p50, p99 = report.latency_p50_ms, report.latency_p99_ms
-    print(f"latency per frame: p50 {p50:.1f} ms, p99 {p99:.1f} ms")
+    what = "arrival -> fused output" if args.realtime else "odometer time per image"
+    print(f"latency per frame ({what}): p50 {p50:.1f} ms, p99 {p99:.1f} ms")
     print(f"dropped (late): {report.dropped}; steps on the wheel alone: {report.wheel_only}")
     print(f"fused distance: {report.distance_m:.1f} m; load average {load:.1f}")
     if report.final_error_pct is not None:

@@ -13,6 +13,7 @@ from hydra.core.hydra_config import HydraConfig
 
 from experiments.config import CONFIG_DIR, to_schema
 from experiments.pipeline import load_sequence, run
+from vo.reconstruct.opencv import MAPPINGS
 from vo.route import recover_route
 from vo.stream import odometer_for, replay
 
@@ -43,22 +44,29 @@ def causal_run(tmp_path_factory: pytest.TempPathFactory, tiny_overrides: list[st
     return out, seq, steps
 
 
-def test_replay_gives_the_pipelines_causal_steps(causal_run) -> None:
+@pytest.mark.parametrize("mapping", MAPPINGS)
+def test_replay_gives_the_pipelines_causal_steps(causal_run, mapping) -> None:
     out, seq, ref = causal_run
     got = []
-    report = replay(seq, odometer_for(seq, out), on_step=got.append)
+    report = replay(seq, odometer_for(seq, out, mapping=mapping), on_step=got.append)
     assert report.frames == len(seq) and len(ref["v_fuzzy_kalman"]) == len(seq) - 1
     steps = got[1:]
     v = np.array([s.v_fused_m for s in steps])
     omega = np.array([s.omega_rad for s in steps])
-    # a step whose end frame had its VO pose on arrival is the pipeline's step (the CSV keeps 9
-    # digits); the others were reported on the wheel and fused again when the pose came
-    final = np.array([s.vo_status in MEASURED_AT_ITS_TIME for s in steps])
-    assert final.sum() > 0.8 * len(steps)
+    measured = np.array([s.vo_status in MEASURED_AT_ITS_TIME for s in steps])
+    assert measured.sum() > 0.8 * len(steps)
+    # a step whose end frame had its final VO pose on arrival is the pipeline's step (the CSV
+    # keeps 9 digits); the others were reported on the wheel, or at a keyframe's PnP pose while
+    # its mapping ran (deferred), and fused again when the final pose came
+    provisional = np.array([s.is_provisional for s in steps])
+    assert provisional.any() == (mapping == "deferred")
+    final = measured & ~provisional
     np.testing.assert_allclose(v[final], ref["v_fuzzy_kalman"][final], rtol=1e-8, atol=1e-9)
     np.testing.assert_allclose(omega[final], ref["omega_vo"][final], rtol=1e-8, atol=1e-9)
     assert [s.is_vo_valid for s in np.array(steps)[final]] == ref["vo_valid"][final].tolist()
-    assert not any(s.is_vo_valid for s in np.array(steps)[~final])
+    assert not any(s.is_vo_valid for s in np.array(steps)[~measured])
+    # each provisional pose is revised at the next image
+    assert all(steps[k + 1].is_revised for k in np.flatnonzero(provisional[:-1]))
     # after the revisions, the route is the pipeline's whole-drive route (Eqs. 6-8)
     route = recover_route(ref["v_fuzzy_kalman"], ref["omega_vo"])
     np.testing.assert_allclose(report.route_xz_m[-1], route[-1], atol=1e-6)

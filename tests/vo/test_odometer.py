@@ -142,7 +142,8 @@ def test_stream_command_writes_the_route_and_steps_as_it_goes(tmp_path, capsys):
     out = tmp_path / "out"
     assert main([str(tmp_path / "rec"), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "latency per frame: p50" in printed and "dropped (late): 0" in printed
+    assert "latency per frame (odometer time per image): p50" in printed
+    assert "dropped (late): 0" in printed
     assert "route final error" in printed
     rows = list(csv.DictReader((out / "steps.csv").open()))
     assert len(rows) == 12 and rows[-1]["vo_valid"] == "0"  # 32x24 noise: VO never starts

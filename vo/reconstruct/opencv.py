@@ -41,10 +41,10 @@ import enum
 import logging
 import time
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import cv2
 import numpy as np
@@ -1009,8 +1009,16 @@ class _FrontEnd:
             return None
         return R, t, mask
 
-    def track_frame(self, i: int, img: np.ndarray) -> tuple[FrameStatus, int, int, tuple | None]:
-        """Track frame i against the map; returns status, tracked, inliers, pose."""
+    def track_frame(
+        self, i: int, img: np.ndarray
+    ) -> tuple[FrameStatus, int, int, tuple | None, np.ndarray | None]:
+        """Track frame i against the map (KLT, then PnP); the keyframe, if one is due, waits.
+
+        Returns:
+            status, map tracks followed, PnP inliers, the PnP pose (R, t) or None, and the
+            undistorted pixels (M, 2) of the kept tracks when the frame should become a keyframe
+            (`_make_keyframe`), else None.
+        """
         kept = self._track(img, i)
         self._keep(kept)
         is_map = self.ids >= 0
@@ -1018,7 +1026,7 @@ class _FrontEnd:
         uv = self._undistort(self.pts)
         result = self._pnp(self.xyz[self.ids[is_map]], uv[is_map], self.prev_pose)
         if result is None:
-            return FrameStatus.LOST, n_tracked, 0, None
+            return FrameStatus.LOST, n_tracked, 0, None, None
         R, t, inl = result
         logger.debug("frame %d: PnP %d inliers of %d map tracks", i, int(inl.sum()), inl.size)
         drop = np.zeros(self.ids.shape[0], bool)
@@ -1027,10 +1035,9 @@ class _FrontEnd:
         uv = uv[~drop]
         self.frames_since_kf += 1
         n_inl = int(inl.sum())
-        if self._needs_keyframe(n_inl, uv, R):
-            R, t = self._make_keyframe(i, img, R, t, uv)
         self.prev_img = img
-        return FrameStatus.TRACKED, n_tracked, n_inl, (R, t)
+        keyframe_uv = uv if self._needs_keyframe(n_inl, uv, R) else None
+        return FrameStatus.TRACKED, n_tracked, n_inl, (R, t), keyframe_uv
 
     def _needs_keyframe(self, n_inliers: int, uv: np.ndarray, R: np.ndarray) -> bool:
         o = self.o
@@ -1055,6 +1062,12 @@ class _FrontEnd:
     def _make_keyframe(
         self, i: int, img: np.ndarray, R: np.ndarray, t: np.ndarray, uv: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
+        """Make frame i (PnP pose (R, t), track pixels `uv`) a keyframe; returns its refined pose.
+
+        The local mapping: triangulation, descriptors, map search, local bundle adjustment,
+        camera-height hold and new candidates. It reads and writes the map and the tracks, so
+        nothing else may touch this object while it runs (`OpenCVTracker` joins it first).
+        """
         o = self.o
         kf_index = self.n_keyframes
         # 1. triangulate candidates against their birth keyframe
@@ -1416,8 +1429,15 @@ class FrameResult:
             reference and this one (PnP against the new map), and the reference itself for the
             first map: frame -> (R, t).
         n_tracked: map tracks (or initialisation tracks) followed into this frame.
+            With deferred mapping it also holds the previous frame's refined pose when that
+            frame became a keyframe (``is_provisional`` there): a revision of a pose already
+            given.
+        n_tracked: map tracks (or initialisation tracks) followed into this frame.
         n_inliers: pose inliers of this frame and of the `located` ones: frame -> count.
         new_keyframe: whether this frame became a keyframe.
+        is_provisional: whether `pose` is the frame's PnP pose, its keyframe mapping (which
+            refines it by bundle adjustment) still running: the refined pose comes in the next
+            result's `located` (or from `OpenCVTracker.flush`).
     """
 
     index: int
@@ -1427,6 +1447,7 @@ class FrameResult:
     n_tracked: int
     n_inliers: dict[int, int]
     new_keyframe: bool = False
+    is_provisional: bool = False
 
     @property
     def is_tracked(self) -> bool:
@@ -1438,6 +1459,17 @@ _RECENT_POSES = 6
 """Tracked poses kept by `OpenCVTracker`: the motion prior of a re-initialisation reads them."""
 
 
+Mapping = Literal["deferred", "inline"]
+"""Where a keyframe's local mapping runs: after the frame's pose is returned, in a worker thread
+(``"deferred"``), or before it (``"inline"``). Both give the same poses, bit for bit."""
+
+MAPPINGS: tuple[Mapping, ...] = ("deferred", "inline")
+
+
+class MappingError(ReconstructionError):
+    """A keyframe's local mapping failed in the worker thread (raised in the caller's thread)."""
+
+
 class OpenCVTracker:
     """The OpenCV front end one frame at a time: `process(image, time)` for each frame in order.
 
@@ -1447,11 +1479,27 @@ class OpenCVTracker:
     poses, so its memory does not grow with the drive. It does not set OpenCV's thread count or
     RNG seed (process-wide settings): its user does, once, before the first frame.
 
+    Tracking and local mapping (ORB-SLAM's split, kept deterministic). A frame's pose is known
+    once KLT and PnP are done; when the frame becomes a keyframe, the local mapping
+    (triangulation, map search, local bundle adjustment, camera-height hold, new candidates)
+    refines that pose and the map. With ``mapping="deferred"`` `process` returns the PnP pose
+    at once, flagged ``is_provisional``, and the mapping runs in a worker thread while the
+    caller waits for the next image; the next `process` (or `skip`, `flush`) joins it before
+    anything else, and its result carries the refined pose in ``located``. The state changes
+    happen in the synchronous order, so every pose (the refined ones included) is bit for bit
+    the one of ``mapping="inline"``, which maps before returning. An exception in the worker is
+    raised, as :class:`MappingError` naming the frame, by the call that joins it; the tracker
+    is then unusable. `close` joins the worker and stops it.
+
     Args:
         K: (3, 3) camera matrix, pixels.
         distortion: OpenCV distortion coefficients (zeros: none).
         options: the front-end settings.
         retire: retire old keyframes and map points (False only to test that it changes nothing).
+        mapping: where a keyframe's local mapping runs (`Mapping`).
+
+    Raises:
+        ValueError: on an unknown `mapping`.
     """
 
     def __init__(
@@ -1461,42 +1509,104 @@ class OpenCVTracker:
         options: OpenCVOptions,
         *,
         retire: bool = True,
+        mapping: Mapping = "deferred",
     ) -> None:
+        if mapping not in MAPPINGS:
+            raise ValueError(f"mapping: one of {MAPPINGS}, got {mapping!r}")
         self.times: dict[int, float] = {}
         self.fe = _FrontEnd(
             options, np.asarray(K, np.float64), np.asarray(distortion, np.float64), self.times
         )
         self.poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.retire = retire
+        self.mapping = mapping
         self.n_frames = 0
+        self._worker: ThreadPoolExecutor | None = None
+        self._pending: tuple[int, Future[tuple[np.ndarray, np.ndarray]]] | None = None
+        self._failure: MappingError | None = None
 
     def process(self, img: np.ndarray, time_s: float) -> FrameResult:
-        """Process the next frame (gray uint8, (H, W)) taken at `time_s` seconds."""
+        """Process the next frame (gray uint8, (H, W)) taken at `time_s` seconds.
+
+        Raises:
+            MappingError: if the previous keyframe's deferred mapping failed.
+        """
+        revised = self.flush()
         fe, i = self.fe, self.n_frames
         self.times[i] = float(time_s)
         before = set(self.poses)
-        n_kf = fe.n_keyframes
         n_tracked: dict[int, int] = {}
         n_inliers: dict[int, int] = {}
-        status = _step(fe, i, img, self.times, self.poses, n_tracked, n_inliers)
+        status, job = _step(fe, i, img, self.times, self.poses, n_tracked, n_inliers)
         self.n_frames += 1
+        is_provisional = job is not None and self.mapping == "deferred"
+        if job is not None:
+            if is_provisional:
+                if self._worker is None:
+                    self._worker = ThreadPoolExecutor(1, thread_name_prefix="vo-mapping")
+                future = self._worker.submit(_map_keyframe, fe, job, retire=self.retire)
+                self._pending = (i, future)
+            else:
+                self.poses[i] = _map_keyframe(fe, job, retire=self.retire)
         pose = self.poses.get(i)
         located = {f: self.poses[f] for f in self.poses if f != i and f not in before}
-        new_keyframe = status is FrameStatus.TRACKED and fe.n_keyframes != n_kf
-        if self.retire and new_keyframe:
-            fe.retire()
+        located.update(revised)
         self._forget(i)
         return FrameResult(
-            i, status, pose, located, n_tracked.get(i, 0), n_inliers, new_keyframe=new_keyframe
+            i,
+            status,
+            pose,
+            located,
+            n_tracked.get(i, 0),
+            n_inliers,
+            new_keyframe=job is not None,
+            is_provisional=is_provisional,
         )
 
     def skip(self, time_s: float) -> FrameResult:
-        """Count the next frame as not processed (DROPPED), as a blank frame is skipped."""
+        """Count the next frame as not processed (DROPPED), as a blank frame is skipped.
+
+        Its result carries the previous keyframe's refined pose, if that was pending.
+        """
+        revised = self.flush()
         i = self.n_frames
         self.times[i] = float(time_s)
         self.n_frames += 1
         self._forget(i)
-        return FrameResult(i, FrameStatus.DROPPED, None, {}, 0, {})
+        return FrameResult(i, FrameStatus.DROPPED, None, revised, 0, {})
+
+    def flush(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Wait for the pending keyframe mapping, if any; returns {frame: refined (R, t)} or {}.
+
+        Raises:
+            MappingError: if the mapping failed (then and at every later call).
+        """
+        if self._failure is not None:
+            raise self._failure
+        if self._pending is None:
+            return {}
+        frame, future = self._pending
+        self._pending = None
+        try:
+            pose = future.result()
+        except Exception as exc:
+            self._failure = MappingError(
+                f"frame {frame}: the keyframe's local mapping failed in the worker thread: "
+                f"{type(exc).__name__}: {exc}"
+            )
+            raise self._failure from exc
+        self.poses[frame] = pose
+        return {frame: pose}
+
+    def close(self) -> None:
+        """Join the pending mapping (its error, if any, is raised) and stop the worker thread."""
+        try:
+            if self._failure is None:
+                self.flush()
+        finally:
+            if self._worker is not None:
+                self._worker.shutdown(wait=True)
+                self._worker = None
 
     def _forget(self, i: int) -> None:
         """Keep the last tracked poses and the times of the frames that later steps read."""
@@ -1510,13 +1620,17 @@ class OpenCVTracker:
             del self.times[f]
 
 
-def run_opencv(seq: Sequence, options: OpenCVOptions) -> VoTrajectory:
+def run_opencv(
+    seq: Sequence, options: OpenCVOptions, *, mapping: Mapping = "inline"
+) -> VoTrajectory:
     """Reconstruct `seq` with the OpenCV front end (see the module docstring for the pipeline).
 
     Args:
         seq: the sequence; only `len(seq)`, `seq.frame(i)`, `seq.times_s` and `seq.intrinsics`
             are read.
         options: the front-end settings.
+        mapping: where keyframe mapping runs (`OpenCVTracker`); the trajectory is the same.
+            A batch run feeds the next frame at once, so the worker thread buys it nothing.
 
     Returns:
         Per-frame camera-to-world poses in the map's arbitrary scale, the world being the first
@@ -1536,10 +1650,14 @@ def run_opencv(seq: Sequence, options: OpenCVOptions) -> VoTrajectory:
     intr = seq.intrinsics
     K = np.asarray(intr.K, dtype=np.float64)
     dist = np.asarray(getattr(intr, "distortion", (0.0,) * 5), dtype=np.float64)
-    tracker = OpenCVTracker(K, dist, options)
+    tracker = OpenCVTracker(K, dist, options, mapping=mapping)
     with _thread_budget(options):
         started = time.perf_counter()
-        poses, n_tracked, n_inliers = _track_all(seq, tracker, times_s, options)
+        try:
+            poses, n_tracked, n_inliers = _track_all(seq, tracker, times_s, options)
+            poses.update(tracker.flush())  # the last keyframe's refined pose
+        finally:
+            tracker.close()
     if not poses:
         raise ReconstructionError(
             f"opencv front end: no frame of {getattr(seq, 'name', 'the sequence')} could be tracked"
@@ -1656,14 +1774,18 @@ def _step(
     poses: dict[int, tuple[np.ndarray, np.ndarray]],
     n_tracked: np.ndarray | dict[int, int],
     n_inliers: np.ndarray | dict[int, int],
-) -> FrameStatus:
-    """Process frame i; records its pose in `poses` when it is tracked (and located ones)."""
+) -> tuple[FrameStatus, _KeyframeJob | None]:
+    """Process frame i; records its pose in `poses` when it is tracked (and located ones).
+
+    Returns the frame's status and, when it is to become a keyframe, the mapping job: its
+    PnP pose is in `poses` and the motion model waits for `_map_keyframe`.
+    """
     problem = _frame_problem(img, fe.prev_img, fe.o)
     if problem is not None:
-        return problem
+        return problem, None
     if fe.state is TrackingState.NO_REFERENCE:
         fe.start_reference(i, img)
-        return FrameStatus.WAITING
+        return FrameStatus.WAITING, None
     if fe.state is TrackingState.INITIALISING:
         kept = fe._track(img, i)
         fe._keep(kept)
@@ -1679,26 +1801,59 @@ def _step(
             fe.prev_pose = (kf1.R, kf1.t)
             fe._add_candidates(img, 1)
             n_inliers[i] = len(kf1.point_ids)
-            return FrameStatus.INITIALISED
+            return FrameStatus.INITIALISED, None
         too_few = fe.pts.shape[0] < 2 * fe.o.init_min_points
         if too_few or i - fe.ref_frame >= fe.o.init_max_frames:
             fe.start_reference(i, img)
         else:
             fe.init_history.append((i, fe.track_origin.copy(), fe._undistort(fe.pts)))
-        return FrameStatus.WAITING
-    status, tracked, inliers, pose = fe.track_frame(i, img)
+        return FrameStatus.WAITING, None
+    status, tracked, inliers, pose, keyframe_uv = fe.track_frame(i, img)
     n_tracked[i] = tracked
     n_inliers[i] = inliers
-    if pose is not None:
-        poses[i] = pose
-        if fe.prev_pose is not None:
-            R_rel = pose[0] @ fe.prev_pose[0].T
-            fe.velocity = (_to_rvec(R_rel), pose[1] - R_rel @ fe.prev_pose[1], fe.flow_dt)
-        fe.prev_pose = pose
-        return status
-    _prepare_reinit(fe, i, times_s, poses)
-    fe.start_reference(i, img)
-    return status
+    if pose is None:
+        _prepare_reinit(fe, i, times_s, poses)
+        fe.start_reference(i, img)
+        return status, None
+    poses[i] = pose
+    if keyframe_uv is not None:
+        return status, _KeyframeJob(i, img, pose[0], pose[1], keyframe_uv)
+    _set_motion(fe, pose)
+    return status, None
+
+
+@dataclass(frozen=True)
+class _KeyframeJob:
+    """A frame that becomes a keyframe: its image, PnP pose (world-to-camera) and track pixels."""
+
+    frame: int
+    img: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    uv: np.ndarray  # (M, 2) undistorted pixels of the tracks kept by PnP
+
+
+def _map_keyframe(
+    fe: _FrontEnd, job: _KeyframeJob, *, retire: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """The local mapping of `job`, then the motion model of its refined pose (and retirement).
+
+    This is what the synchronous front end does after PnP on a keyframe, in the same order;
+    `OpenCVTracker` runs it inline or in its worker thread. Returns the refined (R, t).
+    """
+    pose = fe._make_keyframe(job.frame, job.img, job.R, job.t, job.uv)
+    _set_motion(fe, pose)
+    if retire:
+        fe.retire()
+    return pose
+
+
+def _set_motion(fe: _FrontEnd, pose: tuple[np.ndarray, np.ndarray]) -> None:
+    """Frame's final pose (R, t) -> the constant-velocity model and the previous pose."""
+    if fe.prev_pose is not None:
+        R_rel = pose[0] @ fe.prev_pose[0].T
+        fe.velocity = (_to_rvec(R_rel), pose[1] - R_rel @ fe.prev_pose[1], fe.flow_dt)
+    fe.prev_pose = pose
 
 
 def _prepare_reinit(
