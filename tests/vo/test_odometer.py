@@ -151,3 +151,51 @@ def test_stream_command_writes_the_route_and_steps_as_it_goes(tmp_path, capsys):
     counted = written["distance_m"][-1] - written["distance_m"][0]
     assert float(rows[-1]["distance"]) == pytest.approx(counted, abs=1e-6)
     assert len((out / "route.tum").read_text().splitlines()) == 12
+
+
+def test_a_provisional_keyframe_step_is_revised_to_the_inline_one(shared_data):
+    from vo.datasets import open_sequence
+    from vo.reconstruct.opencv import MAPPINGS
+    from vo.stream import feed, odometer_for
+
+    seq = open_sequence(shared_data / "kitti00_f0-299").subset(0, 30)
+    seq = seq.with_simulated_wheel(rng=np.random.default_rng(0))
+    steps = {}
+    for mapping in MAPPINGS:
+        odo = odometer_for(seq, mapping=mapping)
+        steps[mapping] = [s for s, _, _ in feed(seq, odo)]
+        odo.close()
+    inline, deferred = steps["inline"], steps["deferred"]
+    provisional = [s.index for s in deferred if s.is_provisional]
+    assert len(provisional) >= 3 and not any(s.is_provisional for s in inline)
+    for a, b in zip(inline, deferred, strict=True):
+        same = (a.x_m, a.z_m, a.v_fused_m, a.omega_rad, a.distance_m, a.is_vo_valid) == (
+            b.x_m,
+            b.z_m,
+            b.v_fused_m,
+            b.omega_rad,
+            b.distance_m,
+            b.is_vo_valid,
+        )
+        # a keyframe is answered at its PnP pose: near the refined one, but not it
+        assert same != b.is_provisional
+        if b.is_provisional:
+            assert b.is_vo_valid and abs(b.x_m - a.x_m) + abs(b.z_m - a.z_m) < 0.5
+        if b.index - 1 in provisional:
+            assert b.is_revised
+    # the end of a recording: finish() answers the last image again, from its refined pose
+    k = provisional[-1]
+    odo = odometer_for(seq)
+    *_, (s, _, _) = feed(seq.subset(0, k + 1), odo)
+    assert s.index == k and s.is_provisional
+    last = odo.finish()
+    odo.close()
+    assert last is not None and last.index == k and last.is_revised and not last.is_provisional
+    assert (last.x_m, last.z_m, last.distance_m) == (
+        inline[k].x_m,
+        inline[k].z_m,
+        inline[k].distance_m,
+    )
+    fresh = odometer_for(seq)
+    assert fresh.finish() is None  # nothing pending
+    fresh.close()

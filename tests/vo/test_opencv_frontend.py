@@ -272,3 +272,107 @@ def test_synthetic_drive_end_to_end_accuracy_and_scale_consistency(tmp_path):
     # end's spread and below a broken one's (> 5 %)
     assert err.rmse_pct < 0.5
     assert scale_consistency(traj.positions_vo, ref) < 0.05
+
+
+# ----------------------------------------------------------------------------- deferred mapping
+
+MAPPING_FRAMES = 40
+"""Frames of the KITTI 00 excerpt for the mapping tests (a dozen keyframes, seconds to run)."""
+
+
+@pytest.fixture(scope="module")
+def kitti_start(shared_data):
+    from vo.datasets import open_sequence
+
+    return open_sequence(shared_data / "kitti00_f0-299").subset(0, MAPPING_FRAMES)
+
+
+def test_deferred_mapping_gives_the_inline_trajectory_bit_for_bit(kitti_start):
+    o = OpenCVOptions(show_progress=False)
+    inline = run_opencv(kitti_start, o, mapping="inline")
+    deferred = run_opencv(kitti_start, o, mapping="deferred")
+    assert inline.is_valid.sum() > 0.9 * MAPPING_FRAMES
+    np.testing.assert_array_equal(deferred.T_world_cam, inline.T_world_cam)
+    np.testing.assert_array_equal(deferred.is_valid, inline.is_valid)
+    np.testing.assert_array_equal(deferred.n_inliers, inline.n_inliers)
+
+
+def _feed(seq, tracker, frames):
+    """Process `frames` of seq; returns the results."""
+    return [tracker.process(seq.frame(i), float(seq.times_s[i])) for i in frames]
+
+
+def test_a_keyframe_pose_is_provisional_and_its_refined_pose_comes_next(kitti_start):
+    o = OpenCVOptions(show_progress=False)
+    seq = kitti_start
+    with fe._thread_budget(o):
+        inline = fe.OpenCVTracker(seq.intrinsics.K, seq.intrinsics.distortion, o, mapping="inline")
+        deferred = fe.OpenCVTracker(seq.intrinsics.K, seq.intrinsics.distortion, o)
+        try:
+            a = _feed(seq, inline, range(MAPPING_FRAMES))
+            b = _feed(seq, deferred, range(MAPPING_FRAMES))
+        finally:
+            inline.close()
+            deferred.close()
+    keyframes = [r.index for r in b if r.is_provisional]
+    assert len(keyframes) >= 5
+    assert not any(r.is_provisional for r in a)
+    assert keyframes == [r.index for r in a if r.new_keyframe and r.status.value == "tracked"]
+    for k in keyframes[:-1]:
+        refined = b[k + 1].located[k]
+        # the first answer is the PnP pose, the revision the inline (bundle-adjusted) pose
+        assert not np.array_equal(b[k].pose[1], refined[1])
+        np.testing.assert_array_equal(refined[0], a[k].pose[0])
+        np.testing.assert_array_equal(refined[1], a[k].pose[1])
+        # the next frame is tracked from the refined state: its pose is the inline one
+        np.testing.assert_array_equal(b[k + 1].pose[1], a[k + 1].pose[1])
+
+
+def test_a_failure_in_the_mapping_thread_is_raised_in_the_caller(kitti_start, monkeypatch):
+    def broken(self, i, *args):
+        raise FloatingPointError(f"no keyframe at {i}")
+
+    monkeypatch.setattr(fe._FrontEnd, "_make_keyframe", broken)
+    o = OpenCVOptions(show_progress=False)
+    seq = kitti_start
+    with fe._thread_budget(o):
+        tracker = fe.OpenCVTracker(seq.intrinsics.K, seq.intrinsics.distortion, o)
+        results = []
+        for i in range(MAPPING_FRAMES):
+            try:
+                results.append(tracker.process(seq.frame(i), float(seq.times_s[i])))
+            except fe.MappingError as exc:
+                err = exc
+                break
+        else:
+            pytest.fail("the mapping's failure was never raised")
+        k = results[-1].index
+        assert results[-1].is_provisional and i == k + 1
+        assert f"frame {k}:" in str(err) and "FloatingPointError: no keyframe" in str(err)
+        assert isinstance(err.__cause__, FloatingPointError)
+        with pytest.raises(fe.MappingError, match=f"frame {k}:"):  # the tracker stays stopped
+            tracker.skip(float(seq.times_s[i]))
+        tracker.close()  # already raised: close only stops the thread
+        assert tracker._worker is None
+
+
+def test_close_raises_a_pending_mapping_failure(kitti_start, monkeypatch):
+    def broken(self, i, *args):
+        raise FloatingPointError("late")
+
+    monkeypatch.setattr(fe._FrontEnd, "_make_keyframe", broken)
+    o = OpenCVOptions(show_progress=False)
+    seq = kitti_start
+    with fe._thread_budget(o):
+        tracker = fe.OpenCVTracker(seq.intrinsics.K, seq.intrinsics.distortion, o)
+        i = 0
+        while not tracker.process(seq.frame(i), float(seq.times_s[i])).is_provisional:
+            i += 1
+        with pytest.raises(fe.MappingError, match="FloatingPointError: late"):
+            tracker.close()
+        assert tracker._worker is None
+
+
+def test_tracker_rejects_an_unknown_mapping():
+    with pytest.raises(ValueError, match="mapping"):
+        fe.OpenCVTracker(K, np.zeros(5), OpenCVOptions(), mapping="later")
