@@ -2,12 +2,21 @@
 
 Latency: the generated drive of bench_vo (300 frames at 672x376, seed 7, written to a temporary
 folder) and the KITTI excerpts of the shared data (1241x376, tachometer simulated from the
-ground truth) are replayed through `vo.Odometer` as fast as it goes (`vo.stream.replay`), with
-a fuzzy Kalman fusion fitted on the generated drive's causal signals (first 70 % of its steps;
-the KITTI excerpts are a transfer). Printed per sequence: wall-clock p50 / p99 of the
-odometer's time per image (the 15 Hz targets: p99 <= 33 ms at 672x376, <= 66 ms at 1241x376),
-the process CPU time per image (other users' load does not count there), and the route's final
-error. The machine is shared: the load average is printed beside the timings.
+ground truth) are replayed through `vo.Odometer` (`vo.stream.replay`), with a fuzzy Kalman
+fusion fitted on the generated drive's causal signals (first 70 % of its steps; the KITTI
+excerpts are a transfer), for each keyframe mapping (`--mapping`: deferred, the odometer's
+default, and inline, mapping before the answer), in two ways:
+
+- ``fast``: as fast as it goes; the latency is the odometer's wall-clock time per image (which
+  includes waiting for the previous keyframe's mapping: nothing pauses between frames), with the
+  process CPU time per image beside it (other users' load does not count there);
+- ``realtime``: at the recording's own pace (``--realtime`` of `vo.stream`); the latency is
+  arrival -> fused output (any wait for the previous frame and its mapping included), and the
+  frames dropped for being late are counted (the definitions are `vo.stream`'s).
+
+The 15 Hz targets: p99 <= 33 ms at 672x376, <= 66 ms at 1241x376, no drops in realtime. Each
+line also gives the route's final error. The machine is shared: the load average is printed
+beside the timings.
 
 Memory: a 1,000- and a 10,000-frame drive are fed, each in its own process, and the peak of
 the Python heap (tracemalloc: numpy arrays included, OpenCV's own buffers not) and the peak RSS
@@ -18,6 +27,7 @@ simulated along the ping-pong path); `--memory-frames` sets the lengths.
 
     python -m bench.bench_stream                  # both
     python -m bench.bench_stream --skip-memory     # latency only
+    python -m bench.bench_stream --skip-memory --mapping deferred --pace realtime
     python -m bench.bench_stream --memory-frames 1000 3000
 """
 
@@ -73,10 +83,11 @@ def _fusion(seq):  # noqa: ANN001, ANN202
     return model
 
 
-def _latency(seq, fusion, label: str) -> None:  # noqa: ANN001
+def _latency(seq, fusion, label: str, mapping: str, pace: str) -> None:  # noqa: ANN001
+    """Replay `seq` once (`pace`: fast or realtime) with `mapping`; print one line."""
     from vo.stream import odometer_for, replay
 
-    odo = odometer_for(seq, fusion=fusion)
+    odo = odometer_for(seq, fusion=fusion, mapping=mapping)
     cpu: list[float] = []
     last = [time.process_time()]
 
@@ -86,14 +97,19 @@ def _latency(seq, fusion, label: str) -> None:  # noqa: ANN001
         last[0] = now
 
     before = _load()
-    report = replay(seq, odo, on_step=tick)
-    odo.close()
+    try:
+        report = replay(seq, odo, on_step=tick, realtime=pace == "realtime")
+    finally:
+        odo.close()
     w, h = seq.intrinsics.width, seq.intrinsics.height
     err = "n/a" if report.final_error_pct is None else f"{report.final_error_pct:.2f} %"
+    hz = 1.0 / float(np.median(np.diff(seq.times_s)))
+    what = f"realtime {hz:4.1f} Hz" if pace == "realtime" else "fast"
     print(
-        f"{label:<24} {w}x{h} {report.frames:>5} frames  wall p50 {report.latency_p50_ms:6.1f} ms"
-        f"  p99 {report.latency_p99_ms:6.1f} ms  cpu p50 {1e3 * np.median(cpu):6.1f} ms"
-        f"  p99 {1e3 * np.percentile(cpu, 99):6.1f} ms  wheel-only {report.wheel_only:>3}"
+        f"{label:<20} {w}x{h} {report.frames:>4} frames  {mapping:<8} {what:<16}"
+        f"  p50 {report.latency_p50_ms:6.1f} ms  p99 {report.latency_p99_ms:6.1f} ms"
+        f"  dropped {report.dropped:>3}  cpu p50 {1e3 * np.median(cpu):5.1f} ms"
+        f"  p99 {1e3 * np.percentile(cpu, 99):5.1f} ms  wheel-only {report.wheel_only:>3}"
         f"  final error {err}  ({before} -> {_load()})",
         flush=True,
     )
@@ -144,6 +160,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skip-latency", action="store_true")
     parser.add_argument("--skip-memory", action="store_true")
     parser.add_argument("--memory-frames", type=int, nargs=2, default=[1000, 10000])
+    parser.add_argument(
+        "--mapping", nargs="+", choices=["deferred", "inline"], default=["deferred", "inline"]
+    )
+    parser.add_argument(
+        "--pace", nargs="+", choices=["fast", "realtime"], default=["fast", "realtime"]
+    )
     parser.add_argument("--drive", type=Path, default=None, help="a generated drive (else made)")
     parser.add_argument("--memory-run", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -158,12 +180,21 @@ def main(argv: list[str] | None = None) -> int:
             seq = open_sequence(drive)
             fusion = _fusion(seq)
             print(f"fusion: fuzzy Kalman fitted on {drive.name}, ridge {fusion.ridge}")
-            _latency(seq, fusion, drive.name)
+            print(
+                "latency: fast = odometer time per image; realtime = arrival -> fused output"
+                " (wait for the previous frame's mapping included)"
+            )
+            sequences = [(drive.name, seq)]
             for name in KITTI:
                 if (SHARED / name).exists():
                     kitti = open_sequence(SHARED / name)
-                    kitti = kitti.with_simulated_wheel(rng=np.random.default_rng(0))
-                    _latency(kitti, fusion, name)
+                    sequences.append(
+                        (name, kitti.with_simulated_wheel(rng=np.random.default_rng(0)))
+                    )
+            for label, sequence in sequences:
+                for pace in args.pace:
+                    for mapping in args.mapping:
+                        _latency(sequence, fusion, label, mapping, pace)
         if not args.skip_memory:
             runs = []
             for frames in args.memory_frames:

@@ -199,3 +199,32 @@ def test_a_provisional_keyframe_step_is_revised_to_the_inline_one(shared_data):
     fresh = odometer_for(seq)
     assert fresh.finish() is None  # nothing pending
     fresh.close()
+
+
+def test_realtime_latency_runs_from_arrival_and_late_frames_are_dropped(tmp_path, monkeypatch):
+    import vo.stream
+    from vo.datasets import open_sequence
+
+    write_capture(tmp_path / "rec", n=5, dt_s=0.1)
+    seq = open_sequence(tmp_path / "rec")
+    now = [100.0]
+    took = iter([0.05, 0.25, 0.001, 0.05, 0.05])  # the odometer's time per image, s
+
+    class Stub:
+        def add_pulses(self, *_):
+            pass
+
+        add_distance = add_gps = add_pulses
+
+        def add_image(self, t, img):
+            now[0] += next(took)
+            return img is None
+
+    monkeypatch.setattr(vo.stream.time, "sleep", lambda s: now.__setitem__(0, now[0] + s))
+    got = list(vo.stream.feed(seq, Stub(), realtime=True, frames=lambda i: i, clock=lambda: now[0]))
+    latency = [round(x, 6) for _, x, _ in got]
+    # frame 1 overruns its period; frame 2 is then 0.15 s late (> 0.1 s) and dropped unprocessed;
+    # frame 3 waits 0.051 s for the odometer and frame 4 0.001 s, which count in their latency
+    assert [late for _, _, late in got] == [False, False, True, False, False]
+    assert [dropped for dropped, _, _ in got] == [False, False, True, False, False]
+    assert latency == [0.05, 0.25, 0.151, 0.101, 0.051]

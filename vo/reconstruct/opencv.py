@@ -32,6 +32,11 @@ Pipeline per frame (the backend ``"opencv"`` of `vo.reconstruct.BACKENDS`):
    are interpolated in time between the nearest tracked frames (linear in position, slerp in
    rotation), or held at the ends of the sequence.
 
+Steps 2-4 are tracking, step 5 local mapping. Frame by frame (`OpenCVTracker`), the mapping of a
+keyframe can run after the frame's PnP pose is returned, in a worker thread, and be joined before
+the next frame is tracked (``mapping="deferred"``); the refined pose then comes with the next
+frame's result. The poses are the same, bit for bit, as when it runs first (``"inline"``).
+
 The estimator reads only images, timestamps and intrinsics of the sequence, never ground truth.
 """
 
@@ -1427,11 +1432,9 @@ class FrameResult:
         pose: (R, t) world-to-camera of this frame, or None (not tracked).
         located: earlier frames given a pose only now: on initialising, the frames between the
             reference and this one (PnP against the new map), and the reference itself for the
-            first map: frame -> (R, t).
-        n_tracked: map tracks (or initialisation tracks) followed into this frame.
-            With deferred mapping it also holds the previous frame's refined pose when that
-            frame became a keyframe (``is_provisional`` there): a revision of a pose already
-            given.
+            first map: frame -> (R, t). With deferred mapping it also holds the previous
+            frame's refined pose when that frame became a keyframe (``is_provisional`` there):
+            a revision of a pose already given.
         n_tracked: map tracks (or initialisation tracks) followed into this frame.
         n_inliers: pose inliers of this frame and of the `located` ones: frame -> count.
         new_keyframe: whether this frame became a keyframe.
