@@ -14,6 +14,12 @@ default, and inline, mapping before the answer), in two ways:
   arrival -> fused output (any wait for the previous frame and its mapping included), and the
   frames dropped for being late are counted (the definitions are `vo.stream`'s).
 
+- ``cpu-model``: what realtime would give with a core per thread, from thread CPU times: one
+  inline replay measures each frame's CPU time (`time.thread_time`) of reading the image, of
+  the odometer without the keyframe mapping, and of the mapping; `_schedule` then replays the
+  recording's arrival times through both mappings (a drop costs nothing and changes no later
+  frame). Thread CPU time moves far less with other users' load than wall-clock time does.
+
 The 15 Hz targets: p99 <= 33 ms at 672x376, <= 66 ms at 1241x376, no drops in realtime. Each
 line also gives the route's final error. The machine is shared: the load average is printed
 beside the timings.
@@ -115,6 +121,104 @@ def _latency(seq, fusion, label: str, mapping: str, pace: str) -> None:  # noqa:
     )
 
 
+def _schedule(
+    arrival_s: np.ndarray,
+    period_s: float,
+    read_s: np.ndarray,
+    track_s: np.ndarray,
+    map_s: np.ndarray,
+    *,
+    deferred: bool,
+) -> tuple[np.ndarray, int]:
+    """Realtime latencies (arrival -> output, s) and drops of frames with these CPU times.
+
+    Frame i arrives at ``arrival_s[i]``; the caller takes it when it has finished the previous
+    one, drops it when that is more than `period_s` late (`vo.stream.feed`), else reads it
+    (``read_s``) and hands it to the odometer, which tracks and fuses it (``track_s``) and maps
+    it if it is a keyframe (``map_s`` > 0): before answering (inline), or after, on a second
+    core, joined before the next frame is tracked (deferred). All arrays (N,), seconds.
+    """
+    latency = np.zeros(arrival_s.size)
+    done = worker = -np.inf  # when the caller and the mapping worker are free
+    drops = 0
+    for i, arrival in enumerate(arrival_s):
+        start = max(arrival, done)
+        if start - arrival > period_s:  # dropped: only the join of the pending mapping
+            drops += 1
+            done = max(start, worker)
+        elif deferred:
+            done = max(start + read_s[i], worker) + track_s[i]
+            worker = done + map_s[i] if map_s[i] > 0 else -np.inf
+        else:
+            done = start + read_s[i] + track_s[i] + map_s[i]
+        latency[i] = done - arrival
+    return latency, drops
+
+
+def _cpu_model(seq, fusion, label: str) -> None:  # noqa: ANN001
+    """Thread CPU times of one inline replay -> modelled realtime latency of both mappings."""
+    from unittest import mock
+
+    import vo.reconstruct.opencv as opencv
+    from vo.stream import _GPS, _WHEEL, _events, odometer_for
+
+    map_s: dict[int, float] = {}
+    run = opencv._map_keyframe
+
+    def timed(fe, job, *, retire):  # noqa: ANN001, ANN202
+        c0 = time.thread_time()
+        pose = run(fe, job, retire=retire)
+        map_s[job.frame] = time.thread_time() - c0
+        return pose
+
+    n = len(seq)
+    read_s, total_s = np.zeros(n), np.zeros(n)
+    before = _load()
+    odo = odometer_for(seq, fusion=fusion, mapping="inline")
+    try:
+        with mock.patch.object(opencv, "_map_keyframe", timed):
+            for t, kind, payload in _events(seq):
+                if kind == _WHEEL:
+                    what, value = payload
+                    odo.add_pulses(value) if what == "pulse" else odo.add_distance(t, value)
+                elif kind == _GPS:
+                    odo.add_gps(t, payload)
+                else:
+                    c0 = time.thread_time()
+                    img = seq.frame(payload)
+                    c1 = time.thread_time()
+                    odo.add_image(t, img)
+                    read_s[payload], total_s[payload] = c1 - c0, time.thread_time() - c1
+    finally:
+        odo.close()
+    mapped = np.zeros(n)
+    mapped[list(map_s)] = list(map_s.values())
+    track_s = total_s - mapped
+    times = np.asarray(seq.times_s, np.float64)
+    period = float(np.median(np.diff(times)))
+    kf = mapped > 0
+    w, h = seq.intrinsics.width, seq.intrinsics.height
+    print(
+        f"{label:<20} {w}x{h} {n:>4} frames  cpu per frame: read p50 {1e3 * np.median(read_s):.1f}"
+        f" ms, track+fuse p50 {1e3 * np.median(track_s):.1f} p99"
+        f" {1e3 * np.percentile(track_s, 99):.1f} ms, mapping ({int(kf.sum())} keyframes) p50"
+        f" {1e3 * np.median(mapped[kf]):.1f} p99 {1e3 * np.percentile(mapped[kf], 99):.1f} ms"
+        f"  ({before} -> {_load()})",
+        flush=True,
+    )
+    for mapping in ("deferred", "inline"):
+        ms, drops = _schedule(
+            times - times[0], period, read_s, track_s, mapped, deferred=mapping == "deferred"
+        )
+        ms = 1e3 * ms
+        print(
+            f"{label:<20} {w}x{h} {n:>4} frames  {mapping:<8} {'cpu-model':<16}"
+            f"  p50 {np.median(ms):6.1f} ms  p99 {np.percentile(ms, 99):6.1f} ms"
+            f"  dropped {drops:>3}",
+            flush=True,
+        )
+
+
 def _memory_run(drive: Path, frames: int) -> dict[str, float]:
     """Feed `frames` ping-pong frames of `drive`; the peaks (run in a fresh process)."""
     import tracemalloc
@@ -146,6 +250,7 @@ def _memory_run(drive: Path, frames: int) -> dict[str, float]:
         lost += int(s.vo_status == "lost")
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
+    odo.close()
     return {
         "frames": frames,
         "heap_peak_mb": peak / 2**20,
@@ -164,7 +269,10 @@ def main(argv: list[str] | None = None) -> int:
         "--mapping", nargs="+", choices=["deferred", "inline"], default=["deferred", "inline"]
     )
     parser.add_argument(
-        "--pace", nargs="+", choices=["fast", "realtime"], default=["fast", "realtime"]
+        "--pace",
+        nargs="+",
+        choices=["fast", "realtime", "cpu-model"],
+        default=["fast", "realtime", "cpu-model"],
     )
     parser.add_argument("--drive", type=Path, default=None, help="a generated drive (else made)")
     parser.add_argument("--memory-run", type=int, default=None, help=argparse.SUPPRESS)
@@ -193,6 +301,9 @@ def main(argv: list[str] | None = None) -> int:
                     )
             for label, sequence in sequences:
                 for pace in args.pace:
+                    if pace == "cpu-model":
+                        _cpu_model(sequence, fusion, label)
+                        continue
                     for mapping in args.mapping:
                         _latency(sequence, fusion, label, mapping, pace)
         if not args.skip_memory:
