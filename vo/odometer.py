@@ -501,7 +501,7 @@ class Odometer:
         if image is None:
             result = self.tracker.skip(t)
         else:
-            result = self.tracker.process(image, t)
+            result = self.tracker.process(image, t, start_mapping=False)
         frame = _Frame(
             self._n_images, t, counted, timed, interval, yaw, result.status.value, None, False
         )
@@ -512,7 +512,9 @@ class Odometer:
         self._frame_of = {j: f for j, f in self._frame_of.items() if id(f) in live}
         self._last = frame
         state = self._provisional if self._provisional is not None else self._state
-        return self._answer(frame, state, revised, result.is_provisional)
+        answer = self._answer(frame, state, revised, result.is_provisional)
+        self.tracker.start_mapping()  # after the answer: the worker does not slow it down
+        return answer
 
     def finish(self) -> OdometryStep | None:
         """Wait for the front end's pending keyframe mapping (the end of a recording).

@@ -308,12 +308,24 @@ def test_a_keyframe_pose_is_provisional_and_its_refined_pose_comes_next(kitti_st
     with fe._thread_budget(o):
         inline = fe.OpenCVTracker(seq.intrinsics.K, seq.intrinsics.distortion, o, mapping="inline")
         deferred = fe.OpenCVTracker(seq.intrinsics.K, seq.intrinsics.distortion, o)
+        later = fe.OpenCVTracker(seq.intrinsics.K, seq.intrinsics.distortion, o)
         try:
             a = _feed(seq, inline, range(MAPPING_FRAMES))
             b = _feed(seq, deferred, range(MAPPING_FRAMES))
+            # not started: the next call maps in the caller's thread, with the same result
+            c = [
+                later.process(seq.frame(i), float(seq.times_s[i]), start_mapping=False)
+                for i in range(MAPPING_FRAMES)
+            ]
         finally:
             inline.close()
             deferred.close()
+            later.close()
+    assert later._worker is None
+    for rb, rc in zip(b, c, strict=True):
+        assert rb.is_provisional == rc.is_provisional and rb.located.keys() == rc.located.keys()
+        for k in rb.located:
+            np.testing.assert_array_equal(rb.located[k][1], rc.located[k][1])
     keyframes = [r.index for r in b if r.is_provisional]
     assert len(keyframes) >= 5
     assert not any(r.is_provisional for r in a)

@@ -1487,8 +1487,10 @@ class OpenCVTracker:
     (triangulation, map search, local bundle adjustment, camera-height hold, new candidates)
     refines that pose and the map. With ``mapping="deferred"`` `process` returns the PnP pose
     at once, flagged ``is_provisional``, and the mapping runs in a worker thread while the
-    caller waits for the next image; the next `process` (or `skip`, `flush`) joins it before
-    anything else, and its result carries the refined pose in ``located``. The state changes
+    caller waits for the next image (started at once, or by `start_mapping` once the caller has
+    done its own work for the frame: Python runs one thread at a time, so the worker would slow
+    that work down); the next `process` (or `skip`, `flush`) joins it before anything else, and
+    its result carries the refined pose in ``located``. The state changes
     happen in the synchronous order, so every pose (the refined ones included) is bit for bit
     the one of ``mapping="inline"``, which maps before returning. An exception in the worker is
     raised, as :class:`MappingError` naming the frame, by the call that joins it; the tracker
@@ -1525,11 +1527,20 @@ class OpenCVTracker:
         self.mapping = mapping
         self.n_frames = 0
         self._worker: ThreadPoolExecutor | None = None
-        self._pending: tuple[int, Future[tuple[np.ndarray, np.ndarray]]] | None = None
+        # the deferred keyframe: its job, and its future once started in the worker
+        self._pending: tuple[_KeyframeJob, Future[tuple[np.ndarray, np.ndarray]] | None] | None
+        self._pending = None
         self._failure: MappingError | None = None
 
-    def process(self, img: np.ndarray, time_s: float) -> FrameResult:
+    def process(self, img: np.ndarray, time_s: float, *, start_mapping: bool = True) -> FrameResult:
         """Process the next frame (gray uint8, (H, W)) taken at `time_s` seconds.
+
+        Args:
+            img: the image.
+            time_s: its time, s.
+            start_mapping: start a deferred keyframe mapping in the worker at once; False leaves
+                it to `start_mapping` (a caller with more to do for this frame first, which then
+                does not share the interpreter with the worker) or to the next call.
 
         Raises:
             MappingError: if the previous keyframe's deferred mapping failed.
@@ -1545,10 +1556,9 @@ class OpenCVTracker:
         is_provisional = job is not None and self.mapping == "deferred"
         if job is not None:
             if is_provisional:
-                if self._worker is None:
-                    self._worker = ThreadPoolExecutor(1, thread_name_prefix="vo-mapping")
-                future = self._worker.submit(_map_keyframe, fe, job, retire=self.retire)
-                self._pending = (i, future)
+                self._pending = (job, None)
+                if start_mapping:
+                    self.start_mapping()
             else:
                 self.poses[i] = _map_keyframe(fe, job, retire=self.retire)
         pose = self.poses.get(i)
@@ -1578,8 +1588,19 @@ class OpenCVTracker:
         self._forget(i)
         return FrameResult(i, FrameStatus.DROPPED, None, revised, 0, {})
 
+    def start_mapping(self) -> None:
+        """Start the pending keyframe mapping in the worker thread (no-op if none or started)."""
+        if self._pending is None or self._pending[1] is not None:
+            return
+        job = self._pending[0]
+        if self._worker is None:
+            self._worker = ThreadPoolExecutor(1, thread_name_prefix="vo-mapping")
+        self._pending = (job, self._worker.submit(_map_keyframe, self.fe, job, retire=self.retire))
+
     def flush(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        """Wait for the pending keyframe mapping, if any; returns {frame: refined (R, t)} or {}.
+        """Finish the pending keyframe mapping, if any; returns {frame: refined (R, t)} or {}.
+
+        Waits for the worker, or maps here if the mapping was not started.
 
         Raises:
             MappingError: if the mapping failed (then and at every later call).
@@ -1588,18 +1609,22 @@ class OpenCVTracker:
             raise self._failure
         if self._pending is None:
             return {}
-        frame, future = self._pending
+        job, future = self._pending
         self._pending = None
         try:
-            pose = future.result()
+            if future is None:
+                pose = _map_keyframe(self.fe, job, retire=self.retire)
+            else:
+                pose = future.result()
         except Exception as exc:
+            where = "in the worker thread" if future is not None else "(not started)"
             self._failure = MappingError(
-                f"frame {frame}: the keyframe's local mapping failed in the worker thread: "
+                f"frame {job.frame}: the keyframe's local mapping failed {where}: "
                 f"{type(exc).__name__}: {exc}"
             )
             raise self._failure from exc
-        self.poses[frame] = pose
-        return {frame: pose}
+        self.poses[job.frame] = pose
+        return {job.frame: pose}
 
     def close(self) -> None:
         """Join the pending mapping (its error, if any, is raised) and stop the worker thread."""
