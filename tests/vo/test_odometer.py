@@ -151,6 +151,13 @@ def test_stream_command_writes_the_route_and_steps_as_it_goes(tmp_path, capsys):
     counted = written["distance_m"][-1] - written["distance_m"][0]
     assert float(rows[-1]["distance"]) == pytest.approx(counted, abs=1e-6)
     assert len((out / "route.tum").read_text().splitlines()) == 12
+    assert rows[-1]["provisional"] == "0"
+    # at the recording's pace, with keyframes mapped before the answer
+    args = [str(tmp_path / "rec"), "--out", str(tmp_path / "rt"), "--realtime", "--mapping"]
+    assert main([*args, "inline"]) == 0
+    assert "latency per frame (arrival -> fused output): p50" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main([*args, "later"])
 
 
 def test_a_provisional_keyframe_step_is_revised_to_the_inline_one(shared_data):
