@@ -1490,11 +1490,11 @@ class OpenCVTracker:
     caller waits for the next image (started at once, or by `start_mapping` once the caller has
     done its own work for the frame: Python runs one thread at a time, so the worker would slow
     that work down); the next `process` (or `skip`, `flush`) joins it before anything else, and
-    its result carries the refined pose in ``located``. The state changes
-    happen in the synchronous order, so every pose (the refined ones included) is bit for bit
-    the one of ``mapping="inline"``, which maps before returning. An exception in the worker is
-    raised, as :class:`MappingError` naming the frame, by the call that joins it; the tracker
-    is then unusable. `close` joins the worker and stops it.
+    its result carries the refined pose in ``located``. The state changes happen in the
+    synchronous order, so every pose (the refined ones included) is bit for bit the one of
+    ``mapping="inline"``, which maps before returning. An exception in the worker is raised, as
+    :class:`MappingError` naming the frame, by the call that joins it; the tracker is then
+    unusable. `close` joins the worker and stops it.
 
     Args:
         K: (3, 3) camera matrix, pixels.
