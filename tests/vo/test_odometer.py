@@ -142,7 +142,8 @@ def test_stream_command_writes_the_route_and_steps_as_it_goes(tmp_path, capsys):
     out = tmp_path / "out"
     assert main([str(tmp_path / "rec"), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "latency per frame: p50" in printed and "dropped (late): 0" in printed
+    assert "latency per frame (odometer time per image): p50" in printed
+    assert "dropped (late): 0" in printed
     assert "route final error" in printed
     rows = list(csv.DictReader((out / "steps.csv").open()))
     assert len(rows) == 12 and rows[-1]["vo_valid"] == "0"  # 32x24 noise: VO never starts
@@ -150,3 +151,87 @@ def test_stream_command_writes_the_route_and_steps_as_it_goes(tmp_path, capsys):
     counted = written["distance_m"][-1] - written["distance_m"][0]
     assert float(rows[-1]["distance"]) == pytest.approx(counted, abs=1e-6)
     assert len((out / "route.tum").read_text().splitlines()) == 12
+    assert rows[-1]["provisional"] == "0"
+    # at the recording's pace, with keyframes mapped before the answer
+    args = [str(tmp_path / "rec"), "--out", str(tmp_path / "rt"), "--realtime", "--mapping"]
+    assert main([*args, "inline"]) == 0
+    assert "latency per frame (arrival -> fused output): p50" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main([*args, "later"])
+
+
+def test_a_provisional_keyframe_step_is_revised_to_the_inline_one(shared_data):
+    from vo.datasets import open_sequence
+    from vo.reconstruct.opencv import MAPPINGS
+    from vo.stream import feed, odometer_for
+
+    seq = open_sequence(shared_data / "kitti00_f0-299").subset(0, 30)
+    seq = seq.with_simulated_wheel(rng=np.random.default_rng(0))
+    steps = {}
+    for mapping in MAPPINGS:
+        odo = odometer_for(seq, mapping=mapping)
+        steps[mapping] = [s for s, _, _ in feed(seq, odo)]
+        odo.close()
+    inline, deferred = steps["inline"], steps["deferred"]
+    provisional = [s.index for s in deferred if s.is_provisional]
+    assert len(provisional) >= 3 and not any(s.is_provisional for s in inline)
+    for a, b in zip(inline, deferred, strict=True):
+        same = (a.x_m, a.z_m, a.v_fused_m, a.omega_rad, a.distance_m, a.is_vo_valid) == (
+            b.x_m,
+            b.z_m,
+            b.v_fused_m,
+            b.omega_rad,
+            b.distance_m,
+            b.is_vo_valid,
+        )
+        # a keyframe is answered at its PnP pose: near the refined one, but not it
+        assert same != b.is_provisional
+        if b.is_provisional:
+            assert b.is_vo_valid and abs(b.x_m - a.x_m) + abs(b.z_m - a.z_m) < 0.5
+        if b.index - 1 in provisional:
+            assert b.is_revised
+    # the end of a recording: finish() answers the last image again, from its refined pose
+    k = provisional[-1]
+    odo = odometer_for(seq)
+    *_, (s, _, _) = feed(seq.subset(0, k + 1), odo)
+    assert s.index == k and s.is_provisional
+    last = odo.finish()
+    odo.close()
+    assert last is not None and last.index == k and last.is_revised and not last.is_provisional
+    assert (last.x_m, last.z_m, last.distance_m) == (
+        inline[k].x_m,
+        inline[k].z_m,
+        inline[k].distance_m,
+    )
+    fresh = odometer_for(seq)
+    assert fresh.finish() is None  # nothing pending
+    fresh.close()
+
+
+def test_realtime_latency_runs_from_arrival_and_late_frames_are_dropped(tmp_path, monkeypatch):
+    import vo.stream
+    from vo.datasets import open_sequence
+
+    write_capture(tmp_path / "rec", n=5, dt_s=0.1)
+    seq = open_sequence(tmp_path / "rec")
+    now = [100.0]
+    took = iter([0.05, 0.25, 0.001, 0.05, 0.05])  # the odometer's time per image, s
+
+    class Stub:
+        def add_pulses(self, *_):
+            pass
+
+        add_distance = add_gps = add_pulses
+
+        def add_image(self, t, img):
+            now[0] += next(took)
+            return img is None
+
+    monkeypatch.setattr(vo.stream.time, "sleep", lambda s: now.__setitem__(0, now[0] + s))
+    got = list(vo.stream.feed(seq, Stub(), realtime=True, frames=lambda i: i, clock=lambda: now[0]))
+    latency = [round(x, 6) for _, x, _ in got]
+    # frame 1 overruns its period; frame 2 is then 0.15 s late (> 0.1 s) and dropped unprocessed;
+    # frame 3 waits 0.051 s for the odometer and frame 4 0.001 s, which count in their latency
+    assert [late for _, _, late in got] == [False, False, True, False, False]
+    assert [dropped for dropped, _, _ in got] == [False, False, True, False, False]
+    assert latency == [0.05, 0.25, 0.151, 0.101, 0.051]
