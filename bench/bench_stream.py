@@ -26,15 +26,18 @@ beside the timings.
 
 Memory: a 1,000- and a 10,000-frame drive are fed, each in its own process, and the peak of
 the Python heap (tracemalloc: numpy arrays included, OpenCV's own buffers not) and the peak RSS
-are printed, with their ratio (target 10,000 / 1,000 <= 1.3). Generating 10,000 frames takes
-about an hour here, so the long drive is the 300-frame drive driven forward and back again
-(ping-pong: frame times keep increasing, the car reverses at each end, the tachometer is
-simulated along the ping-pong path); `--memory-frames` sets the lengths.
+are printed, with their ratio (target 10,000 / 1,000 <= 1.3). With `--drive` of a long
+generated drive (e.g. `vo.synth.generate(DriveConfig(frames=10000))`, about 3 minutes on 2
+cores) each run feeds its first frames; a drive shorter than a run (the default: the 300-frame
+drive) is driven forward and back again (ping-pong: frame times keep increasing, the car
+reverses at each end, the tachometer is simulated along the ping-pong path).
+`--memory-frames` sets the lengths.
 
     python -m bench.bench_stream                  # both
     python -m bench.bench_stream --skip-memory     # latency only
     python -m bench.bench_stream --skip-memory --mapping deferred --pace realtime
     python -m bench.bench_stream --memory-frames 1000 3000
+    python -m bench.bench_stream --skip-latency --drive DRIVE_10000   # a real long drive
 """
 
 from __future__ import annotations
@@ -220,7 +223,7 @@ def _cpu_model(seq, fusion, label: str) -> None:  # noqa: ANN001
 
 
 def _memory_run(drive: Path, frames: int) -> dict[str, float]:
-    """Feed `frames` ping-pong frames of `drive`; the peaks (run in a fresh process)."""
+    """Feed `frames` frames of `drive` (ping-pong past its end); the peaks (in a fresh process)."""
     import tracemalloc
 
     from vo.datasets import open_sequence
@@ -318,8 +321,9 @@ def main(argv: list[str] | None = None) -> int:
                 )
                 run = json.loads(out.stdout.strip().splitlines()[-1])
                 runs.append(run)
+                how = "first frames" if frames <= len(open_sequence(drive)) else "ping-pong"
                 print(
-                    f"memory: {run['frames']:>6} frames (ping-pong of {drive.name}): heap peak "
+                    f"memory: {run['frames']:>6} frames ({how} of {drive.name}): heap peak "
                     f"{run['heap_peak_mb']:.1f} MB, RSS peak {run['rss_peak_mb']:.0f} MB, "
                     f"{run['seconds']:.0f} s, {run['losses']} tracking losses ({_load()})",
                     flush=True,
