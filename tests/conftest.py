@@ -9,10 +9,12 @@ import pytest
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
-def _devices() -> list[str]:
+def _devices() -> list:
+    """CPU always; CUDA where a device is present, marked `gpu` (`pytest -m gpu` runs those)."""
     import torch
 
-    return ["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"]
+    cuda = [pytest.param("cuda", marks=pytest.mark.gpu)] if torch.cuda.is_available() else []
+    return ["cpu", *cuda]
 
 
 @pytest.fixture(params=_devices())
