@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -383,17 +383,6 @@ class _Canvas:
         return cls._cache[key]
 
 
-class _Pinhole(NamedTuple):
-    """Checked pinhole intrinsics: focal lengths and principal point in pixels, image size."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
-
-
 def _fixed_point(pu: np.ndarray, pv: np.ndarray) -> np.ndarray:
     """Pixel coordinates as `cv2.fillPoly`'s int32 points with `_SUBPIXEL_BITS` fraction bits."""
     pts = np.stack([pu, pv], axis=-1) * _SUBPIXEL
@@ -401,7 +390,7 @@ def _fixed_point(pu: np.ndarray, pv: np.ndarray) -> np.ndarray:
 
 
 def _inverse_depth_planes(
-    oc: np.ndarray, euc: np.ndarray, evc: np.ndarray, cam: _Pinhole
+    oc: np.ndarray, euc: np.ndarray, evc: np.ndarray, cam: SimpleIntrinsics
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per quad the plane ``1/z = a u + b v + c`` over pixels (u, v): (a, b, c, edge_on).
 
@@ -426,7 +415,7 @@ def _texel_homographies(
     oc: np.ndarray,
     euc: np.ndarray,
     evc: np.ndarray,
-    cam: _Pinhole,
+    cam: SimpleIntrinsics,
     z_near: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each quad's mip level and the homography (n, 3, 3) from that level's texels to pixels.
@@ -450,7 +439,7 @@ def _texel_homographies(
 
 
 def _screen_boxes(
-    corners: np.ndarray, clipped: np.ndarray, cam: _Pinhole
+    corners: np.ndarray, clipped: np.ndarray, cam: SimpleIntrinsics
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Pixel bounding boxes (x0, x1, y0, y1, clipped to the image) and fixed-point corners.
 
@@ -470,7 +459,7 @@ def _screen_boxes(
 
 
 def _clipped_roi(
-    corners: np.ndarray, H: np.ndarray, cam: _Pinhole, z_near: float
+    corners: np.ndarray, H: np.ndarray, cam: SimpleIntrinsics, z_near: float
 ) -> tuple[int, int, int, int, np.ndarray, np.ndarray] | None:
     """A quad crossing the near plane: its clipped polygon's box, points and box homography.
 
@@ -501,7 +490,7 @@ def _draw_quads(
     q_idx: np.ndarray,
     corners: np.ndarray,
     frame: tuple[np.ndarray, np.ndarray, np.ndarray],
-    cam: _Pinhole,
+    cam: SimpleIntrinsics,
     z_near: float,
     image: np.ndarray,
     inv_depth: np.ndarray,
@@ -579,7 +568,7 @@ def _draw_quads(
 
 def _checked_camera(
     T_world_cam: np.ndarray, intrinsics: IntrinsicsLike, z_near: float
-) -> tuple[np.ndarray, _Pinhole]:
+) -> tuple[np.ndarray, SimpleIntrinsics]:
     """The pose as a float64 (4, 4) array and the intrinsics, or `SceneError` naming the bad one."""
     T = np.asarray(T_world_cam, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
@@ -595,10 +584,10 @@ def _checked_camera(
         raise SceneError(f"intrinsics must have positive size and focal lengths, got {intrinsics}")
     if z_near <= 0:
         raise SceneError(f"z_near must be > 0, got {z_near}")
-    return T, _Pinhole(fx, fy, cx, cy, width, height)
+    return T, SimpleIntrinsics(fx, fy, cx, cy, width, height)
 
 
-def _background_image(background: np.ndarray | int | None, cam: _Pinhole) -> np.ndarray:
+def _background_image(background: np.ndarray | int | None, cam: SimpleIntrinsics) -> np.ndarray:
     """A fresh uint8 (height, width) image of ``background`` (None: the sky gradient)."""
     width, height = cam.width, cam.height
     if background is None:
@@ -655,7 +644,7 @@ def _in_frustum(
     qa: _QuadArrays,
     idx: np.ndarray,
     frame: tuple[np.ndarray, np.ndarray, np.ndarray],
-    cam: _Pinhole,
+    cam: SimpleIntrinsics,
     z_near: float,
     z_far: float,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -664,7 +653,7 @@ def _in_frustum(
     A quad is culled when all four corners lie beyond one of the six planes (near, far and
     the four image borders).
     """
-    fx, fy, cx, cy, width, height = cam
+    fx, fy, cx, cy, width, height = cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height
     origin, axis_u, axis_v = frame
     u0, v0, u1, v1 = (qa.rect[idx, k : k + 1] for k in range(4))
     o, eu, ev = origin[idx, None, :], axis_u[idx, None, :], axis_v[idx, None, :]
