@@ -25,7 +25,7 @@ import logging
 import shutil
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import hydra
 import numpy as np
@@ -68,6 +68,10 @@ from vo.robot.evaluate import plot_run, position_errors, route_following
 from vo.robot.indoor import RoomSpec, boxes_from_lists, build_room, write_capture
 from vo.robot.kinematics import odometer_m
 from vo.robot.sensors import DEG, vo_model_poses
+
+if TYPE_CHECKING:
+    from vo.datasets import Sequence
+    from vo.reconstruct import VoTrajectory
 
 logger = logging.getLogger(__name__)
 
@@ -168,6 +172,19 @@ def _recording_key(cfg: RobotConfig, name: str, log: Any, robot: RobotSpec) -> s
     return stage_key("robot recording", inputs, options, code=code)
 
 
+def _reconstruct(seq: Sequence, cfg: RobotConfig) -> VoTrajectory:
+    """The recording's VO by the configured backend (cached under ``paths.cache_dir/vo``)."""
+    from vo.reconstruct import reconstruct
+
+    return reconstruct(
+        seq,
+        backend=cfg.vo.backend.value,
+        options=vo_backend_options(cfg.vo, progress=cfg.progress),
+        cache=cfg.vo.cache,
+        cache_dir=Path(cfg.paths.cache_dir) / "vo",
+    )
+
+
 def _camera_trajectory(
     cfg: RobotConfig,
     name: str,
@@ -187,7 +204,6 @@ def _camera_trajectory(
         T_vo = vo_model_poses(log.T_world_cam, vo_model_spec(cfg.vo_model), rng)
         return T_vo, np.ones(len(T_vo), bool), {"source": "model"}
     from vo import open_sequence
-    from vo.reconstruct import reconstruct
 
     cache_file = (
         Path(cfg.paths.cache_dir) / "robot" / f"{_recording_key(cfg, name, log, robot)}.npz"
@@ -217,13 +233,7 @@ def _camera_trajectory(
     render_s = time.perf_counter() - started
     seq = open_sequence(recording)
     started = time.perf_counter()
-    traj = reconstruct(
-        seq,
-        backend=cfg.vo.backend.value,
-        options=vo_backend_options(cfg.vo, progress=cfg.progress),
-        cache=cfg.vo.cache,
-        cache_dir=Path(cfg.paths.cache_dir) / "vo",
-    )
+    traj = _reconstruct(seq, cfg)
     vo_s = time.perf_counter() - started
     if not cfg.keep_frames:
         shutil.rmtree(recording / "images", ignore_errors=True)
@@ -412,7 +422,6 @@ def run_bag(cfg: RobotConfig, out_dir: Path) -> dict[str, Any]:
     from vo.datasets import BagTopics
     from vo.fusion import scale_compensation
     from vo.metrics import ate, path_length, write_tum
-    from vo.reconstruct import reconstruct
     from vo.sensors.gps import interpolate_to_times
     from vo.sensors.wheel import distance_at_times
 
@@ -432,13 +441,7 @@ def run_bag(cfg: RobotConfig, out_dir: Path) -> dict[str, Any]:
         bag_topics=topics,
         cache_dir=Path(cfg.paths.cache_dir) / "rosbag",
     )
-    traj = reconstruct(
-        seq,
-        backend=cfg.vo.backend.value,
-        options=vo_backend_options(cfg.vo, progress=cfg.progress),
-        cache=cfg.vo.cache,
-        cache_dir=Path(cfg.paths.cache_dir) / "vo",
-    )
+    traj = _reconstruct(seq, cfg)
     wheel_m = distance_at_times(seq.times_s, seq.wheel.times_s, seq.wheel.distance_m)
     fused = scale_compensation(
         traj.positions_xz,
