@@ -311,6 +311,7 @@ def main(argv: list[str] | None = None) -> int:
                         _latency(sequence, fusion, label, mapping, pace)
         if not args.skip_memory:
             runs = []
+            drive_frames = len(open_sequence(drive))
             for frames in args.memory_frames:
                 out = subprocess.run(
                     [sys.executable, "-m", "bench.bench_stream", "--drive", str(drive)]
@@ -321,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
                 )
                 run = json.loads(out.stdout.strip().splitlines()[-1])
                 runs.append(run)
-                how = "first frames" if frames <= len(open_sequence(drive)) else "ping-pong"
+                how = "first frames" if frames <= drive_frames else "ping-pong"
                 print(
                     f"memory: {run['frames']:>6} frames ({how} of {drive.name}): heap peak "
                     f"{run['heap_peak_mb']:.1f} MB, RSS peak {run['rss_peak_mb']:.0f} MB, "
