@@ -37,3 +37,13 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"shared data not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Run the `slow` tests first, the rest in their collected order.
+
+    `make test` spreads the tests over one pytest-xdist worker per core; started first, the
+    minutes-long end-to-end runs overlap the thousand short tests instead of running alone at
+    the end.
+    """
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
