@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,8 @@ from vo.reconstruct.colmap import (
     _chunks,
     _focal_change,
     _join_pieces,
+    _map_all,
+    _map_chunks,
     _order_image_ids,
     _pairs,
     _Piece,
@@ -47,6 +50,9 @@ from vo.reconstruct.types import bridge_invalid_poses
         ("min_shared_frames", 1),
         ("num_threads", 0),
         ("mapper_num_threads", -2),
+        ("map_workers", 0),
+        ("map_workers", -2),
+        ("map_workers", 2.0),
         ("refine_intrinsics", "yes"),
         ("vocab_tree_path", 3),
         ("max_focal_change", 0.0),
@@ -270,6 +276,81 @@ def nielsen(shared_data: Path):
     if not path.is_dir():
         pytest.skip(f"{path} not found")
     return open_sequence(path)
+
+
+def _matched_workdir(pycolmap: object, seq, work: Path, o: ColmapOptions) -> tuple[list, list]:
+    """`work` with images, features and matches of `seq` (the backend's own stages 1-3)."""
+    from vo.reconstruct import colmap
+
+    (work / "images").mkdir()
+    names = colmap._link_images(seq, work / "images")
+    with colmap._quiet_colmap(pycolmap):
+        colmap._extract(pycolmap, work / "database.db", work / "images", names, seq, o)
+        _order_image_ids(pycolmap, work / "database.db", names)
+        _, usable = colmap._match(pycolmap, work / "database.db", work, names, o)
+    return names, usable
+
+
+def test_chunks_mapped_concurrently_give_the_sequential_poses(nielsen, tmp_path: Path) -> None:
+    """Two chunks of 40 real frames: map_workers=2 gives bit for bit the poses of map_workers=1."""
+    import pycolmap
+
+    from vo.reconstruct import colmap
+
+    seq = nielsen.subset(0, 40)
+    o = ColmapOptions(chunk_size=24, chunk_overlap=8, **FAST)
+    names, usable = _matched_workdir(pycolmap, seq, tmp_path, o)
+    focal0 = (float(seq.intrinsics.fx), float(seq.intrinsics.fy))
+    runs = {}
+    with colmap._quiet_colmap(pycolmap):
+        for workers in (1, 2):
+            o_w = dataclasses.replace(o, map_workers=workers)
+            runs[workers] = _map_chunks(pycolmap, tmp_path, names, usable, focal0, "s", o_w)
+    assert [p.label for p in runs[1]] == [p.label for p in runs[2]]
+    assert {p.label.split(" model")[0] for p in runs[1]} == {"chunk 0 [0, 24)", "chunk 1 [16, 40)"}
+    for seq_piece, par_piece in zip(runs[1], runs[2], strict=True):
+        assert len(seq_piece) >= 20 and seq_piece.T_world_cam.keys() == par_piece.T_world_cam.keys()
+        for i, T in seq_piece.T_world_cam.items():
+            np.testing.assert_array_equal(par_piece.T_world_cam[i], T)
+        assert seq_piece.n_tracked == par_piece.n_tracked and seq_piece.focal == par_piece.focal
+
+
+def test_map_all_returns_results_in_job_order() -> None:
+    import pycolmap
+
+    def map_one(c: int, names: list[str], cancel: object) -> dict:
+        time.sleep(0.2 if c == 0 else 0.0)  # chunk 0 finishes last
+        return {"chunk": c, "names": names}
+
+    jobs = [(c, [f"{c}.png"]) for c in range(3)]
+    out = _map_all(pycolmap, map_one, jobs, ColmapOptions(map_workers=2))
+    assert out == [{"chunk": c, "names": [f"{c}.png"]} for c in range(3)]
+
+
+def test_map_all_raises_the_failure_and_cancels_the_other_chunks() -> None:
+    """A chunk that fails surfaces with its own exception; the running chunks are cancelled."""
+    import pycolmap
+
+    started, cancelled = [], []
+
+    def map_one(c: int, names: list[str], cancel: object) -> dict:
+        started.append(c)
+        if c == 1:
+            raise ReconstructionError("chunk 1 failed")
+        deadline = time.monotonic() + 20.0
+        while not cancel.is_cancelled:  # as pycolmap's mapper polls its token
+            if time.monotonic() > deadline:
+                return {}
+            time.sleep(0.01)
+        cancelled.append(c)
+        raise InterruptedError("Operation cancelled")  # what a cancelled pycolmap mapping raises
+
+    t0 = time.perf_counter()
+    with pytest.raises(ReconstructionError, match="chunk 1 failed"):
+        _map_all(pycolmap, map_one, [(c, []) for c in range(4)], ColmapOptions(map_workers=2))
+    assert time.perf_counter() - t0 < 10.0  # not the 20 s an uncancelled chunk would wait
+    assert 0 in cancelled and 3 not in started
+    assert sorted(cancelled) == sorted(set(started) - {1})
 
 
 @pytest.mark.slow

@@ -16,11 +16,11 @@ Pipeline (the backend ``"colmap"`` of `vo.reconstruct.BACKENDS`):
    frames 2**k ahead with ``quadratic_overlap``), then geometric verification. Loop detection with
    a vocabulary tree is optional and off by default.
 4. Mapping, per chunk of ``chunk_size`` frames overlapping by ``chunk_overlap`` (the matches are
-   computed once for the whole sequence; each chunk maps its own frames): COLMAP's incremental
-   mapper with settings for forward driving motion (a small initial triangulation angle, a
-   forward-motion limit near 1; with ``refine_intrinsics`` the focal lengths move in the global
-   bundle adjustments, COLMAP's local ones hold them once the model outgrows the local window),
-   or the global mapper (GLOMAP).
+   computed once for the whole sequence; each chunk maps its own frames, up to ``map_workers``
+   chunks at once, each in its own thread): COLMAP's incremental mapper with settings for
+   forward driving motion (a small initial triangulation angle, a forward-motion limit near 1;
+   with ``refine_intrinsics`` the focal lengths move in the global bundle adjustments, COLMAP's
+   local ones hold them once the model outgrows the local window), or the global mapper (GLOMAP).
 5. Joining: every model (several chunks, or several models from one chunk) becomes a piece with
    camera-to-world poses per registered frame; a model whose refined focal lengths left the
    calibration by more than ``max_focal_change`` is degenerate and dropped first. Each kept
@@ -47,8 +47,10 @@ import logging
 import os
 import shutil
 import tempfile
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -142,6 +144,13 @@ class ColmapOptions:
             the mapping reproducible: with more threads Ceres sums the bundle-adjustment
             residuals in scheduling order and two runs on the same database differed;
             single-threaded, repeated runs gave identical poses at the same mapping time.
+        map_workers: Chunks mapped at once, each in its own thread on ``mapper_num_threads``
+            threads (-1: one per core; never more than there are chunks). 1 maps them one
+            after the other. The poses do not depend on it: each chunk's mapping seeds its
+            thread's COLMAP random generator with ``random_seed`` and reads only its own
+            frames, and the chunks are joined in chunk order whatever order they finish in.
+            2 by default, the two cores the defaults are chosen for (``num_threads``); a
+            sequence of one chunk maps on one.
         random_seed: Seed of COLMAP's random number generator.
         show_progress: Show a progress bar over frames.
         keep_workdir: Keep the temporary folder (database, images, models) for inspection.
@@ -179,6 +188,7 @@ class ColmapOptions:
     calibrated_rotations: bool = True
     num_threads: int = 2
     mapper_num_threads: int = 1
+    map_workers: int = 2
     random_seed: int = 0
     show_progress: bool = True
     keep_workdir: bool = False
@@ -261,7 +271,7 @@ class ColmapOptions:
                 f"ColmapOptions.chunk_size: must exceed chunk_overlap ({self.chunk_overlap}), "
                 f"got {self.chunk_size!r}"
             )
-        for name in ("num_threads", "mapper_num_threads"):
+        for name in ("num_threads", "mapper_num_threads", "map_workers"):
             if getattr(self, name) == 0 or getattr(self, name) < -1:
                 raise ValueError(
                     f"ColmapOptions.{name}: must be >= 1 or -1, got {getattr(self, name)!r}"
@@ -764,21 +774,31 @@ def _map_chunk(
     out_dir: Path,
     names: list[str],
     o: ColmapOptions,
-    bar: tqdm,
+    advance: Callable[[int], None],
+    cancel: object | None = None,
 ) -> dict:
+    """Map the frames `names` into ``out_dir``; the models (pycolmap reconstructions) by index.
+
+    COLMAP's random generator is per thread, so the calling thread's is seeded first with
+    ``o.random_seed``: the chunk maps the same whichever thread runs it and whatever ran there
+    before. ``advance(k)`` is called as k more frames are done (from COLMAP's mapping thread);
+    ``cancel`` (a ``pycolmap.CancellationToken``) stops the incremental mapper early.
+    """
+    pycolmap.set_random_seed(o.random_seed)  # type: ignore[attr-defined]
     out_dir.mkdir(parents=True, exist_ok=True)
     if o.mapper == "global":
         models = pycolmap.global_mapping(  # type: ignore[attr-defined]
             db_path, image_dir, out_dir, _global_options(pycolmap, o, names)
         )
-        bar.update(len(names))
+        advance(len(names))
         return models
     return pycolmap.incremental_mapping(  # type: ignore[attr-defined]
         db_path,
         image_dir,
         out_dir,
         _incremental_options(pycolmap, o, names),
-        next_image_callback=lambda: bar.update(1),
+        next_image_callback=lambda: advance(1),
+        cancellation_token=cancel,
     )
 
 
@@ -815,49 +835,107 @@ def _map_chunks(
     ``work`` holds ``database.db`` and ``images/``; each chunk's models go to
     ``sparse/<chunk>``. ``focal0`` is the calibrated (fx, fy) in pixels: models whose refined
     focal moved too far are dropped and, with ``calibrated_rotations``, the others' turns are
-    taken back to it.
+    taken back to it. Up to ``options.map_workers`` chunks map at once (see `_map_all`); the
+    models are turned into pieces, and logged, in chunk order once all are mapped.
     """
     db_path, image_dir = work / "database.db", work / "images"
     chunks = _chunks(len(names), options.chunk_size, options.chunk_overlap)
-    pieces: list[_Piece] = []
+    jobs = [(c, a, b, [names[i] for i in usable if a <= i < b]) for c, (a, b) in enumerate(chunks)]
+    skipped = sum(b - a for _, a, b, chunk_names in jobs if len(chunk_names) < 2)
+    jobs = [job for job in jobs if len(job[3]) >= 2]
+    lock = threading.Lock()
     with tqdm(
         total=sum(b - a for a, b in chunks),
         desc=f"colmap {options.mapper} {name}",
         unit="frame",
         disable=not options.show_progress,
     ) as bar:
-        for c, (a, b) in enumerate(chunks):
-            chunk_names = [names[i] for i in usable if a <= i < b]
-            if len(chunk_names) < 2:
-                bar.update(b - a)
-                continue
-            models = _map_chunk(
+
+        def advance(k: int) -> None:
+            with lock:  # tqdm.update's counter is not guarded by tqdm's own lock
+                bar.update(k)
+
+        advance(skipped)  # chunks with fewer than 2 usable frames are not mapped
+
+        def map_one(c: int, chunk_names: list[str], cancel: object) -> dict:
+            return _map_chunk(
                 pycolmap,
                 db_path,
                 image_dir,
                 work / "sparse" / f"{c:03d}",
                 chunk_names,
                 options,
-                bar,
+                advance,
+                cancel,
             )
-            new = _pieces_from_models(
-                models,
-                f"chunk {c} [{a}, {b})",
-                focal0 if options.refine_intrinsics else None,
-                options.max_focal_change,
-            )
-            if options.calibrated_rotations and options.refine_intrinsics:
-                new = [_piece_at_calibrated_focal(p, focal0) for p in new]
-            logger.info(
-                "colmap: chunk %d [%d, %d): %d model(s), %s frames registered",
-                c,
-                a,
-                b,
-                len(new),
-                [len(p) for p in new],
-            )
-            pieces.extend(new)
+
+        all_models = _map_all(pycolmap, map_one, [(c, ns) for c, _, _, ns in jobs], options)
+    pieces: list[_Piece] = []
+    for (c, a, b, _), models in zip(jobs, all_models, strict=True):
+        new = _pieces_from_models(
+            models,
+            f"chunk {c} [{a}, {b})",
+            focal0 if options.refine_intrinsics else None,
+            options.max_focal_change,
+        )
+        if options.calibrated_rotations and options.refine_intrinsics:
+            new = [_piece_at_calibrated_focal(p, focal0) for p in new]
+        logger.info(
+            "colmap: chunk %d [%d, %d): %d model(s), %s frames registered",
+            c,
+            a,
+            b,
+            len(new),
+            [len(p) for p in new],
+        )
+        pieces.extend(new)
     return pieces
+
+
+def _map_all(
+    pycolmap: object,
+    map_one: Callable[[int, list[str], object], dict],
+    jobs: list[tuple[int, list[str]]],
+    options: ColmapOptions,
+) -> list[dict]:
+    """``map_one(chunk, names, cancel)`` for each job, up to ``options.map_workers`` at once.
+
+    pycolmap releases the GIL while it maps, so threads map chunks in parallel. Returns the
+    results in job order. When a chunk fails, the chunks still mapping are cancelled (their
+    cancellation tokens), those not started are not started, and once every thread has ended
+    the failure is raised as it was raised in its thread (the exception of the sequential
+    path; of several at once, the first in job order). An interrupt while waiting cancels the
+    same way.
+    """
+    workers = options.map_workers if options.map_workers > 0 else os.cpu_count() or 1
+    workers = min(workers, len(jobs))
+    tokens = [pycolmap.CancellationToken() for _ in jobs]  # type: ignore[attr-defined]
+    if workers <= 1:
+        return [map_one(c, names, token) for (c, names), token in zip(jobs, tokens, strict=True)]
+    with ThreadPoolExecutor(workers, thread_name_prefix="colmap-map") as pool:
+        futures = [
+            pool.submit(map_one, c, names, token)
+            for (c, names), token in zip(jobs, tokens, strict=True)
+        ]
+
+        def cancel_all() -> None:
+            for future in futures:  # first, so that no freed thread starts a pending chunk
+                future.cancel()
+            for token in tokens:
+                token.cancel()  # type: ignore[attr-defined]
+
+        try:
+            wait(futures, return_when=FIRST_EXCEPTION)
+        except BaseException:
+            cancel_all()
+            raise
+        # the failures before cancelling (a cancelled chunk raises InterruptedError)
+        failed = [f for f in futures if f.done() and not f.cancelled() and f.exception()]
+        if failed:
+            cancel_all()
+            wait(futures)
+            raise failed[0].exception()  # type: ignore[misc]
+        return [future.result() for future in futures]
 
 
 def _in_first_camera_frame(joined: _Piece, n: int) -> tuple[np.ndarray, np.ndarray]:
