@@ -292,13 +292,13 @@ def _matched_workdir(pycolmap: object, seq, work: Path, o: ColmapOptions) -> tup
 
 
 def test_chunks_mapped_concurrently_give_the_sequential_poses(nielsen, tmp_path: Path) -> None:
-    """Two chunks of 40 real frames: map_workers=2 gives bit for bit the poses of map_workers=1."""
+    """Two chunks of 32 real frames: map_workers=2 gives bit for bit the poses of map_workers=1."""
     import pycolmap
 
     from vo.reconstruct import colmap
 
-    seq = nielsen.subset(0, 40)
-    o = ColmapOptions(chunk_size=24, chunk_overlap=8, **FAST)
+    seq = nielsen.subset(0, 32)
+    o = ColmapOptions(chunk_size=18, chunk_overlap=6, **FAST)
     names, usable = _matched_workdir(pycolmap, seq, tmp_path, o)
     focal0 = (float(seq.intrinsics.fx), float(seq.intrinsics.fy))
     runs = {}
@@ -306,10 +306,11 @@ def test_chunks_mapped_concurrently_give_the_sequential_poses(nielsen, tmp_path:
         for workers in (1, 2):
             o_w = dataclasses.replace(o, map_workers=workers)
             runs[workers] = _map_chunks(pycolmap, tmp_path, names, usable, focal0, "s", o_w)
+    assert (tmp_path / "database.1.db").is_file()  # the second worker mapped on its own copy
     assert [p.label for p in runs[1]] == [p.label for p in runs[2]]
-    assert {p.label.split(" model")[0] for p in runs[1]} == {"chunk 0 [0, 24)", "chunk 1 [16, 40)"}
+    assert {p.label.split(" model")[0] for p in runs[1]} == {"chunk 0 [0, 18)", "chunk 1 [12, 32)"}
     for seq_piece, par_piece in zip(runs[1], runs[2], strict=True):
-        assert len(seq_piece) >= 20 and seq_piece.T_world_cam.keys() == par_piece.T_world_cam.keys()
+        assert len(seq_piece) >= 15 and seq_piece.T_world_cam.keys() == par_piece.T_world_cam.keys()
         for i, T in seq_piece.T_world_cam.items():
             np.testing.assert_array_equal(par_piece.T_world_cam[i], T)
         assert seq_piece.n_tracked == par_piece.n_tracked and seq_piece.focal == par_piece.focal
@@ -323,7 +324,7 @@ def test_map_all_returns_results_in_job_order() -> None:
         return {"chunk": c, "names": names}
 
     jobs = [(c, [f"{c}.png"]) for c in range(3)]
-    out = _map_all(pycolmap, map_one, jobs, ColmapOptions(map_workers=2))
+    out = _map_all(pycolmap, map_one, jobs, workers=2)
     assert out == [{"chunk": c, "names": [f"{c}.png"]} for c in range(3)]
 
 
@@ -347,7 +348,7 @@ def test_map_all_raises_the_failure_and_cancels_the_other_chunks() -> None:
 
     t0 = time.perf_counter()
     with pytest.raises(ReconstructionError, match="chunk 1 failed"):
-        _map_all(pycolmap, map_one, [(c, []) for c in range(4)], ColmapOptions(map_workers=2))
+        _map_all(pycolmap, map_one, [(c, []) for c in range(4)], workers=2)
     assert time.perf_counter() - t0 < 10.0  # not the 20 s an uncancelled chunk would wait
     assert 0 in cancelled and 3 not in started
     assert sorted(cancelled) == sorted(set(started) - {1})

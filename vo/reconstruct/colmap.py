@@ -45,7 +45,9 @@ from __future__ import annotations
 
 import logging
 import os
+import queue
 import shutil
+import sqlite3
 import tempfile
 import threading
 import time
@@ -835,7 +837,9 @@ def _map_chunks(
     ``work`` holds ``database.db`` and ``images/``; each chunk's models go to
     ``sparse/<chunk>``. ``focal0`` is the calibrated (fx, fy) in pixels: models whose refined
     focal moved too far are dropped and, with ``calibrated_rotations``, the others' turns are
-    taken back to it. Up to ``options.map_workers`` chunks map at once (see `_map_all`); the
+    taken back to it. Up to ``options.map_workers`` chunks map at once (see `_map_all`), each
+    worker on its own copy of the database (``database.<k>.db``: COLMAP's SQLite database,
+    opened by two mappers at the same moment, can refuse one with "database is locked"); the
     models are turned into pieces, and logged, in chunk order once all are mapped.
     """
     db_path, image_dir = work / "database.db", work / "images"
@@ -843,6 +847,12 @@ def _map_chunks(
     jobs = [(c, a, b, [names[i] for i in usable if a <= i < b]) for c, (a, b) in enumerate(chunks)]
     skipped = sum(b - a for _, a, b, chunk_names in jobs if len(chunk_names) < 2)
     jobs = [job for job in jobs if len(job[3]) >= 2]
+    workers = options.map_workers if options.map_workers > 0 else os.cpu_count() or 1
+    workers = max(1, min(workers, len(jobs)))
+    databases: queue.SimpleQueue[Path] = queue.SimpleQueue()
+    databases.put(db_path)
+    for k in range(1, workers):
+        databases.put(_copy_database(db_path, work / f"database.{k}.db"))
     lock = threading.Lock()
     with tqdm(
         total=sum(b - a for a, b in chunks),
@@ -858,18 +868,22 @@ def _map_chunks(
         advance(skipped)  # chunks with fewer than 2 usable frames are not mapped
 
         def map_one(c: int, chunk_names: list[str], cancel: object) -> dict:
-            return _map_chunk(
-                pycolmap,
-                db_path,
-                image_dir,
-                work / "sparse" / f"{c:03d}",
-                chunk_names,
-                options,
-                advance,
-                cancel,
-            )
+            database = databases.get()  # one per worker: never two mappers on one file
+            try:
+                return _map_chunk(
+                    pycolmap,
+                    database,
+                    image_dir,
+                    work / "sparse" / f"{c:03d}",
+                    chunk_names,
+                    options,
+                    advance,
+                    cancel,
+                )
+            finally:
+                databases.put(database)
 
-        all_models = _map_all(pycolmap, map_one, [(c, ns) for c, _, _, ns in jobs], options)
+        all_models = _map_all(pycolmap, map_one, [(c, ns) for c, _, _, ns in jobs], workers)
     pieces: list[_Piece] = []
     for (c, a, b, _), models in zip(jobs, all_models, strict=True):
         new = _pieces_from_models(
@@ -892,13 +906,24 @@ def _map_chunks(
     return pieces
 
 
+def _copy_database(src: Path, dst: Path) -> Path:
+    """Copy the SQLite database `src` to `dst` (SQLite's backup, whatever its journal mode)."""
+    source, target = sqlite3.connect(src), sqlite3.connect(dst)
+    try:
+        source.backup(target)
+    finally:
+        target.close()
+        source.close()
+    return dst
+
+
 def _map_all(
     pycolmap: object,
     map_one: Callable[[int, list[str], object], dict],
     jobs: list[tuple[int, list[str]]],
-    options: ColmapOptions,
+    workers: int,
 ) -> list[dict]:
-    """``map_one(chunk, names, cancel)`` for each job, up to ``options.map_workers`` at once.
+    """``map_one(chunk, names, cancel)`` for each job, up to `workers` at once, in threads.
 
     pycolmap releases the GIL while it maps, so threads map chunks in parallel. Returns the
     results in job order. When a chunk fails, the chunks still mapping are cancelled (their
@@ -907,8 +932,6 @@ def _map_all(
     path; of several at once, the first in job order). An interrupt while waiting cancels the
     same way.
     """
-    workers = options.map_workers if options.map_workers > 0 else os.cpu_count() or 1
-    workers = min(workers, len(jobs))
     tokens = [pycolmap.CancellationToken() for _ in jobs]  # type: ignore[attr-defined]
     if workers <= 1:
         return [map_one(c, names, token) for (c, names), token in zip(jobs, tokens, strict=True)]
