@@ -149,8 +149,9 @@ class ColmapOptions:
         map_workers: Chunks mapped at once, each in its own thread on ``mapper_num_threads``
             threads (-1: one per core; never more than there are chunks). 1 maps them one
             after the other. The poses do not depend on it: each chunk's mapping seeds its
-            thread's COLMAP random generator with ``random_seed`` and reads only its own
-            frames, and the chunks are joined in chunk order whatever order they finish in.
+            thread's COLMAP random generator with ``random_seed``, reads only its own frames
+            (each worker from its own copy of the database), pycolmap's BLAS runs on one
+            thread, and the chunks are joined in chunk order whatever order they finish in.
             2 by default, the two cores the defaults are chosen for (``num_threads``); a
             sequence of one chunk maps on one.
         random_seed: Seed of COLMAP's random number generator.
@@ -783,8 +784,10 @@ def _map_chunk(
 
     COLMAP's random generator is per thread, so the calling thread's is seeded first with
     ``o.random_seed``: the chunk maps the same whichever thread runs it and whatever ran there
-    before. ``advance(k)`` is called as k more frames are done (from COLMAP's mapping thread);
-    ``cancel`` (a ``pycolmap.CancellationToken``) stops the incremental mapper early.
+    before (the mapper was measured not to depend on it, but the seed costs nothing).
+    ``advance(k)`` is called as k more frames are done, from the thread that maps. ``cancel`` (a
+    ``pycolmap.CancellationToken``) stops the incremental mapper early (it then raises
+    InterruptedError); the global mapper takes none and runs to its end.
     """
     pycolmap.set_random_seed(o.random_seed)  # type: ignore[attr-defined]
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -802,6 +805,26 @@ def _map_chunk(
         next_image_callback=lambda: advance(1),
         cancellation_token=cancel,
     )
+
+
+def _single_threaded_blas(pycolmap: object) -> bool:
+    """Set the OpenBLAS linked into pycolmap's extension to one thread; False if it cannot.
+
+    pycolmap's wheel carries its own OpenBLAS (not numpy's, which threadpoolctl sees), used by
+    the bundle adjustment's solvers. Two chunks mapped at once in one process came out up to
+    7e-6 apart from the sequential poses on kitti05_f0-299, and from each other run to run;
+    with this library on one thread both orders gave the sequential poses bit for bit, and the
+    sequential poses did not change (docs/decisions.md). The setting is process-wide and stays.
+    """
+    import ctypes
+
+    core = getattr(pycolmap, "_core", None)
+    try:
+        set_threads = ctypes.CDLL(str(core.__file__)).goto_set_num_threads  # type: ignore[union-attr]
+    except (AttributeError, OSError, TypeError):
+        return False
+    set_threads(ctypes.c_int(1))
+    return True
 
 
 def _two_view_inliers(
@@ -837,8 +860,9 @@ def _map_chunks(
     ``work`` holds ``database.db`` and ``images/``; each chunk's models go to
     ``sparse/<chunk>``. ``focal0`` is the calibrated (fx, fy) in pixels: models whose refined
     focal moved too far are dropped and, with ``calibrated_rotations``, the others' turns are
-    taken back to it. Up to ``options.map_workers`` chunks map at once (see `_map_all`), each
-    worker on its own copy of the database (``database.<k>.db``: COLMAP's SQLite database,
+    taken back to it. Up to ``options.map_workers`` chunks map at once (see `_map_all`;
+    pycolmap's BLAS on one thread, see `_single_threaded_blas`), each worker on its own copy
+    of the database (``database.<k>.db``: COLMAP's SQLite database,
     opened by two mappers at the same moment, can refuse one with "database is locked"); the
     models are turned into pieces, and logged, in chunk order once all are mapped.
     """
@@ -849,6 +873,9 @@ def _map_chunks(
     jobs = [job for job in jobs if len(job[3]) >= 2]
     workers = options.map_workers if options.map_workers > 0 else os.cpu_count() or 1
     workers = max(1, min(workers, len(jobs)))
+    if not _single_threaded_blas(pycolmap) and workers > 1:
+        logger.info("colmap: pycolmap's BLAS thread count cannot be set; chunks mapped in turn")
+        workers = 1
     databases: queue.SimpleQueue[Path] = queue.SimpleQueue()
     databases.put(db_path)
     for k in range(1, workers):
