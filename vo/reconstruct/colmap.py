@@ -810,8 +810,8 @@ def _map_chunk(
 def _single_threaded_blas(pycolmap: object) -> bool:
     """Set the OpenBLAS linked into pycolmap's extension to one thread; False if it cannot.
 
-    pycolmap's wheel carries its own OpenBLAS (not numpy's, which threadpoolctl sees), used by
-    the bundle adjustment's solvers. Two chunks mapped at once in one process came out up to
+    pycolmap's wheel links its own OpenBLAS into its extension (not numpy's, which threadpoolctl
+    sees), which COLMAP's solvers call. Two chunks mapped at once in one process came out up to
     7e-6 apart from the sequential poses on kitti05_f0-299, and from each other run to run;
     with this library on one thread both orders gave the sequential poses bit for bit, and the
     sequential poses did not change (docs/decisions.md). The setting is process-wide and stays.
@@ -862,9 +862,9 @@ def _map_chunks(
     focal moved too far are dropped and, with ``calibrated_rotations``, the others' turns are
     taken back to it. Up to ``options.map_workers`` chunks map at once (see `_map_all`;
     pycolmap's BLAS on one thread, see `_single_threaded_blas`), each worker on its own copy
-    of the database (``database.<k>.db``: COLMAP's SQLite database,
-    opened by two mappers at the same moment, can refuse one with "database is locked"); the
-    models are turned into pieces, and logged, in chunk order once all are mapped.
+    of the database (``database.<k>.db``: COLMAP's SQLite database, opened by two mappers at
+    the same moment, can refuse one with "database is locked"); the models are turned into
+    pieces, and logged, in chunk order once all are mapped.
     """
     db_path, image_dir = work / "database.db", work / "images"
     chunks = _chunks(len(names), options.chunk_size, options.chunk_overlap)
