@@ -21,7 +21,7 @@ import functools
 import hashlib
 import importlib.util
 import json
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +59,12 @@ def _module_file(name: str) -> Path | None:
     return Path(spec.origin)
 
 
+@functools.lru_cache(maxsize=1024)
+def _syntax_tree(source: bytes, filename: str) -> ast.Module:
+    """The parsed module, once per source text (closures of several stages share files)."""
+    return ast.parse(source, filename=filename)
+
+
 def _imported_names(
     path: Path, module: str, *, top_level_only: bool, packages: tuple[str, ...]
 ) -> set[str]:
@@ -68,9 +74,13 @@ def _imported_names(
     ``__init__`` runs only its top level when a submodule is imported), and so do
     ``importlib.import_module("vo.x")`` calls with a literal name.
     """
-    tree = ast.parse(path.read_bytes(), filename=str(path))
+    source = path.read_bytes()
+    tree = _syntax_tree(source, str(path))
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
-    nodes = tree.body if top_level_only else list(_walk_runtime(tree))
+    if top_level_only:
+        nodes: Iterable[ast.AST] = tree.body
+    else:  # import statements are statements: expressions matter only for import_module
+        nodes = _walk_runtime(tree, statements_only=b"import_module" not in source)
     names: set[str] = set()
     for node in nodes:
         if isinstance(node, ast.Import):
@@ -98,8 +108,15 @@ def _is_type_checking(node: ast.AST) -> bool:
     )
 
 
-def _walk_runtime(tree: ast.AST) -> Iterator[ast.AST]:
-    """Every node of ``tree`` but the bodies of ``if TYPE_CHECKING:`` (never run)."""
+_STATEMENT_NODES = (ast.stmt, ast.excepthandler, ast.match_case)
+
+
+def _walk_runtime(tree: ast.AST, *, statements_only: bool = False) -> Iterator[ast.AST]:
+    """Every node of ``tree`` but the bodies of ``if TYPE_CHECKING:`` (never run).
+
+    ``statements_only`` leaves out expressions (about nine nodes in ten of a module): enough
+    for the import statements, not for calls.
+    """
     todo = [tree]
     while todo:
         node = todo.pop()
@@ -107,7 +124,11 @@ def _walk_runtime(tree: ast.AST) -> Iterator[ast.AST]:
         if _is_type_checking(node):
             todo.extend(node.orelse)  # type: ignore[attr-defined]
             continue
-        todo.extend(ast.iter_child_nodes(node))
+        children = ast.iter_child_nodes(node)
+        if statements_only:
+            todo.extend(child for child in children if isinstance(child, _STATEMENT_NODES))
+        else:
+            todo.extend(children)
 
 
 @functools.lru_cache(maxsize=64)
