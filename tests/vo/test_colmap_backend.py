@@ -292,7 +292,11 @@ def _matched_workdir(pycolmap: object, seq, work: Path, o: ColmapOptions) -> tup
 
 
 def test_chunks_mapped_concurrently_give_the_sequential_poses(nielsen, tmp_path: Path) -> None:
-    """Two chunks of 32 real frames: map_workers=2 gives bit for bit the poses of map_workers=1."""
+    """Two chunks of 32 real frames mapped at once: the sequential models, in chunk order.
+
+    The same frames, tracks and focal lengths; the poses within 1e-6 (bit-equal in every run
+    so far on these frames; concurrent mapping of kitti05's chunks moved them by up to 7e-6).
+    """
     import pycolmap
 
     from vo.reconstruct import colmap
@@ -312,8 +316,9 @@ def test_chunks_mapped_concurrently_give_the_sequential_poses(nielsen, tmp_path:
     for seq_piece, par_piece in zip(runs[1], runs[2], strict=True):
         assert len(seq_piece) >= 15 and seq_piece.T_world_cam.keys() == par_piece.T_world_cam.keys()
         for i, T in seq_piece.T_world_cam.items():
-            np.testing.assert_array_equal(par_piece.T_world_cam[i], T)
-        assert seq_piece.n_tracked == par_piece.n_tracked and seq_piece.focal == par_piece.focal
+            np.testing.assert_allclose(par_piece.T_world_cam[i], T, rtol=0, atol=1e-6)
+        assert seq_piece.n_tracked == par_piece.n_tracked
+        np.testing.assert_allclose(par_piece.focal, seq_piece.focal, rtol=1e-6)
 
 
 def test_map_all_returns_results_in_job_order() -> None:

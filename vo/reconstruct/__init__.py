@@ -37,7 +37,7 @@ logger = logging.getLogger(__name__)
 #: Bump when the cache file layout changes (backend code changes are keyed by its source hash).
 CACHE_VERSION = 1
 #: Option fields that do not change a reconstruction and so are left out of the cache key.
-NOT_IN_CACHE_KEY = frozenset({"show_progress", "verbose", "prefetch", "map_workers"})
+NOT_IN_CACHE_KEY = frozenset({"show_progress", "verbose", "prefetch"})
 #: Environment variable naming the cache folder.
 CACHE_ENV = "ANFIS_VO_CACHE"
 

@@ -88,7 +88,7 @@ class ColmapOptions:
     cost more and were no more accurate), and an incremental mapper that can initialise on
     forward motion (the global mapper was slower and less accurate).
     Every run on the same frames gives the same poses (see ``num_threads``,
-    ``mapper_num_threads``). What was measured is in docs/decisions.md.
+    ``mapper_num_threads``, ``map_workers``). What was measured is in docs/decisions.md.
 
     Attributes:
         max_num_features: SIFT features kept per image.
@@ -148,12 +148,12 @@ class ColmapOptions:
             single-threaded, repeated runs gave identical poses at the same mapping time.
         map_workers: Chunks mapped at once, each in its own thread on ``mapper_num_threads``
             threads (-1: one per core; never more than there are chunks). 1 maps them one
-            after the other. The poses do not depend on it: each chunk's mapping seeds its
-            thread's COLMAP random generator with ``random_seed``, reads only its own frames
-            (each worker from its own copy of the database), pycolmap's BLAS runs on one
-            thread, and the chunks are joined in chunk order whatever order they finish in.
-            2 by default, the two cores the defaults are chosen for (``num_threads``); a
-            sequence of one chunk maps on one.
+            after the other, the default, because only that is reproducible: each chunk
+            seeds its thread's COLMAP random generator, maps from its own copy of the
+            database and is joined in chunk order, yet on kitti05_f0-299 two chunks mapped at
+            once gave poses 2e-8 to 7e-6 (VO units) off the sequential ones in 4 of 5 runs
+            (ATE and turn the same to 4 digits), for 1.6-1.8x less wall time
+            (docs/decisions.md). Use 2 where speed matters more than bit-equal reruns.
         random_seed: Seed of COLMAP's random number generator.
         show_progress: Show a progress bar over frames.
         keep_workdir: Keep the temporary folder (database, images, models) for inspection.
@@ -191,7 +191,7 @@ class ColmapOptions:
     calibrated_rotations: bool = True
     num_threads: int = 2
     mapper_num_threads: int = 1
-    map_workers: int = 2
+    map_workers: int = 1
     random_seed: int = 0
     show_progress: bool = True
     keep_workdir: bool = False
@@ -783,8 +783,8 @@ def _map_chunk(
     """Map the frames `names` into ``out_dir``; the models (pycolmap reconstructions) by index.
 
     COLMAP's random generator is per thread, so the calling thread's is seeded first with
-    ``o.random_seed``: the chunk maps the same whichever thread runs it and whatever ran there
-    before (the mapper was measured not to depend on it, but the seed costs nothing).
+    ``o.random_seed``: the chunk's random stream does not depend on which thread maps it or on
+    what ran there before (the mapper was measured not to read it, but the seed costs nothing).
     ``advance(k)`` is called as k more frames are done, from the thread that maps. ``cancel`` (a
     ``pycolmap.CancellationToken``) stops the incremental mapper early (it then raises
     InterruptedError); the global mapper takes none and runs to its end.
@@ -805,26 +805,6 @@ def _map_chunk(
         next_image_callback=lambda: advance(1),
         cancellation_token=cancel,
     )
-
-
-def _single_threaded_blas(pycolmap: object) -> bool:
-    """Set the OpenBLAS linked into pycolmap's extension to one thread; False if it cannot.
-
-    pycolmap's wheel links its own OpenBLAS into its extension (not numpy's, which threadpoolctl
-    sees), which COLMAP's solvers call. Two chunks mapped at once in one process came out up to
-    7e-6 apart from the sequential poses on kitti05_f0-299, and from each other run to run;
-    with this library on one thread both orders gave the sequential poses bit for bit, and the
-    sequential poses did not change (docs/decisions.md). The setting is process-wide and stays.
-    """
-    import ctypes
-
-    core = getattr(pycolmap, "_core", None)
-    try:
-        set_threads = ctypes.CDLL(str(core.__file__)).goto_set_num_threads  # type: ignore[union-attr]
-    except (AttributeError, OSError, TypeError):
-        return False
-    set_threads(ctypes.c_int(1))
-    return True
 
 
 def _two_view_inliers(
@@ -860,11 +840,10 @@ def _map_chunks(
     ``work`` holds ``database.db`` and ``images/``; each chunk's models go to
     ``sparse/<chunk>``. ``focal0`` is the calibrated (fx, fy) in pixels: models whose refined
     focal moved too far are dropped and, with ``calibrated_rotations``, the others' turns are
-    taken back to it. Up to ``options.map_workers`` chunks map at once (see `_map_all`;
-    pycolmap's BLAS on one thread, see `_single_threaded_blas`), each worker on its own copy
-    of the database (``database.<k>.db``: COLMAP's SQLite database, opened by two mappers at
-    the same moment, can refuse one with "database is locked"); the models are turned into
-    pieces, and logged, in chunk order once all are mapped.
+    taken back to it. Up to ``options.map_workers`` chunks map at once (see `_map_all`), each
+    worker on its own copy of the database (``database.<k>.db``: COLMAP's SQLite database,
+    opened by two mappers at the same moment, can refuse one with "database is locked"); the
+    models are turned into pieces, and logged, in chunk order once all are mapped.
     """
     db_path, image_dir = work / "database.db", work / "images"
     chunks = _chunks(len(names), options.chunk_size, options.chunk_overlap)
@@ -873,9 +852,6 @@ def _map_chunks(
     jobs = [job for job in jobs if len(job[3]) >= 2]
     workers = options.map_workers if options.map_workers > 0 else os.cpu_count() or 1
     workers = max(1, min(workers, len(jobs)))
-    if not _single_threaded_blas(pycolmap) and workers > 1:
-        logger.info("colmap: pycolmap's BLAS thread count cannot be set; chunks mapped in turn")
-        workers = 1
     databases: queue.SimpleQueue[Path] = queue.SimpleQueue()
     databases.put(db_path)
     for k in range(1, workers):
