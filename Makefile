@@ -34,8 +34,8 @@ ablation: $(STAMP) ## Ablate the fusion's inputs and rules into results/ablation
 robot: $(STAMP) ## Run the indoor-robot experiment
 	$(PY) -m experiments.robot
 
-test: $(STAMP) ## Run the whole test suite (one pytest-xdist worker per core)
-	$(PY) -m pytest -n auto
+test: $(STAMP) ## Run the whole test suite (one pytest-xdist worker per core, a module per worker)
+	$(PY) -m pytest -n auto --dist loadscope
 
 fuzz: $(STAMP) ## Fuzz the .fis and NMEA readers (100,000 mutated inputs each) and print the counts
 	nice $(PY) -m tests.fuzz --fis 100000 --nmea 100000 --workers 2

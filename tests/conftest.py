@@ -42,7 +42,8 @@ def shared_data() -> Path:
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Run the `slow` tests first, the rest in their collected order.
 
-    `make test` spreads the tests over one pytest-xdist worker per core; started first, the
+    `make test` hands whole test modules to one pytest-xdist worker per core (`--dist
+    loadscope`, in the order of their first test); started first, the modules of the
     minutes-long end-to-end runs overlap the thousand short tests instead of running alone at
     the end.
     """
