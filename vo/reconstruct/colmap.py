@@ -88,7 +88,8 @@ class ColmapOptions:
     cost more and were no more accurate), and an incremental mapper that can initialise on
     forward motion (the global mapper was slower and less accurate).
     Every run on the same frames gives the same poses (see ``num_threads``,
-    ``mapper_num_threads``, ``map_workers``). What was measured is in docs/decisions.md.
+    ``mapper_num_threads``), unless ``map_workers`` maps chunks at once. What was measured is
+    in docs/decisions.md.
 
     Attributes:
         max_num_features: SIFT features kept per image.
@@ -150,10 +151,9 @@ class ColmapOptions:
             threads (-1: one per core; never more than there are chunks). 1 maps them one
             after the other, the default, because only that is reproducible: each chunk
             seeds its thread's COLMAP random generator, maps from its own copy of the
-            database and is joined in chunk order, yet on kitti05_f0-299 two chunks mapped at
-            once gave poses 2e-8 to 7e-6 (VO units) off the sequential ones in 4 of 5 runs
-            (ATE and turn the same to 4 digits), for 1.6-1.8x less wall time
-            (docs/decisions.md). Use 2 where speed matters more than bit-equal reruns.
+            database and is joined in chunk order, yet chunks mapped at once can move the
+            poses slightly from run to run (docs/decisions.md has the sizes and the speed-up).
+            Use 2 where speed matters more than bit-equal reruns.
         random_seed: Seed of COLMAP's random number generator.
         show_progress: Show a progress bar over frames.
         keep_workdir: Keep the temporary folder (database, images, models) for inspection.
@@ -784,7 +784,7 @@ def _map_chunk(
 
     COLMAP's random generator is per thread, so the calling thread's is seeded first with
     ``o.random_seed``: the chunk's random stream does not depend on which thread maps it or on
-    what ran there before (the mapper was measured not to read it, but the seed costs nothing).
+    what ran there before.
     ``advance(k)`` is called as k more frames are done, from the thread that maps. ``cancel`` (a
     ``pycolmap.CancellationToken``) stops the incremental mapper early (it then raises
     InterruptedError); the global mapper takes none and runs to its end.
