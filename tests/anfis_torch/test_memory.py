@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import platform
+import statistics
 import subprocess
 import sys
 
@@ -23,7 +24,9 @@ def test_an_epochs_temporaries_are_reused_without_new_page_faults():
     # In a fresh process: 20 ridge paths of a 256-unknown pooled system (the temporaries of
     # ridge="auto" in one epoch). With glibc's defaults their blocks are new mappings every
     # time and their pages fault in again; once retained, they are reused. The count of
-    # minor page faults is the kernel's own record.
+    # minor page faults is the kernel's own record. The median call is compared: a retained
+    # heap still grows now and then (a few hundred pages in 2 or 3 of the 20 calls), and the
+    # totals of one process moved by 2x between runs.
     code = """
 import resource, sys
 import torch
@@ -36,13 +39,20 @@ A = torch.randn(1000, 256, generator=torch.Generator().manual_seed(0), dtype=tor
 G, r = A.T @ A, A.T @ A[:, 0]
 pool = pooling_matrix(torch.ones(64, 4, dtype=torch.bool), torch.float64)
 solve_ridge_path(G, r, [1e-6, 1e-3, 1.0, 10.0], pool=pool)
-before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+faults = []
 for _ in range(20):
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     solve_ridge_path(G, r, [1e-6, 1e-3, 1.0, 10.0], pool=pool)
-print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+print(" ".join(map(str, faults)))
 """
     faults = [
-        int(subprocess.check_output([sys.executable, "-c", code, flag], text=True))
+        [
+            int(n)
+            for n in subprocess.check_output([sys.executable, "-c", code, flag], text=True).split()
+        ]
         for flag in ("0", "1")
     ]
-    assert faults[1] < faults[0] / 10, faults
+    default_median, retained_median = (statistics.median(calls) for calls in faults)
+    assert default_median > 100, faults  # the default really does fault in every call
+    assert retained_median <= default_median / 10, faults
