@@ -33,6 +33,7 @@ from anfis_torch import training_methods
 from anfis_torch.lstsq import RidgeTarget
 from anfis_torch.membership import MF_TYPES
 from anfis_torch.train import PremiseSpace
+from vo.artifacts import PROJECT_PACKAGES, code_digest, stage_key
 from vo.reconstruct import BACKENDS
 from vo.robot import HeadingSource, PoseSource, ScaleVariant
 from vo.signals import WindowAlign
@@ -1048,3 +1049,20 @@ def register_configs() -> None:
 
 
 register_configs()
+
+
+def config_digest(node: DictConfig, stage: str, entry_module: str) -> str:
+    """A 16-hex-digit key of a job's result: its resolved config and the code that computes it.
+
+    The caller removes from ``node`` what does not change the result (its paths, progress
+    bars). The code is :func:`vo.artifacts.code_digest` of ``entry_module`` and every project
+    module it imports (`experiments` included), so an edit anywhere in the job's code, or in
+    a conf file that changes the config, gives another key.
+
+    Args:
+        node: the job's config as an OmegaConf node.
+        stage: what the job is ("table2 job", "evaluation run").
+        entry_module: the module that runs the job, e.g. ``"experiments.pipeline"``.
+    """
+    code = code_digest(entry_module, packages=(*PROJECT_PACKAGES, "experiments"))
+    return stage_key(stage, {}, OmegaConf.to_yaml(node, resolve=True), code=code)[:16]

@@ -15,8 +15,9 @@ writes `results.json` and `results.md` into the output folder:
 - transfer: the fusion and D / E trained on the first drive only, applied to the whole of each
   other drive.
 
-Each run lands in its own folder under `OUT/runs/` and is skipped when its `metrics.json` is
-there (the command resumes); `--jobs` runs that many at once (joblib processes).
+Each run lands in its own folder under `OUT/runs/` and is skipped when its `metrics.json` was
+written by the same config and code (`run_key`; the command resumes, and a run left by older
+code is run again); `--jobs` runs that many at once (joblib processes).
 
     python -m experiments.evaluate                          # the default preset, into results/
     python -m experiments.evaluate --preset tiny --out /tmp/eval   # seconds, what tests run
@@ -156,17 +157,55 @@ def compose_pipeline(overrides: tuple[str, ...], output_dir: Path, cache_dir: Pa
     return to_schema(cfg)
 
 
+def run_key(cfg: Any) -> str:
+    """The key of one run's result: its config less `paths` and progress, and the main job's code.
+
+    Stored as ``config_hash`` in the run's metrics.json; a run whose key differs (older code, an
+    edited conf file) is run again instead of being summarised.
+    """
+    from omegaconf import OmegaConf, open_dict
+
+    from experiments.config import config_digest
+
+    node = OmegaConf.structured(cfg)
+    with open_dict(node):
+        del node["paths"]
+        node.outputs.progress = False
+    return config_digest(node, "evaluation run", "experiments.pipeline")
+
+
+def _finished(folder: Path, key: str) -> dict[str, Any] | None:
+    """The run's metrics.json where it was written with `key`, else None."""
+    try:
+        metrics = json.loads((folder / "metrics.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return metrics if metrics.get("config_hash") == key else None
+
+
+def _is_finished(spec: RunSpec, root: Path, cache_dir: Path) -> bool:
+    folder = root / "runs" / spec.key
+    return (
+        _finished(folder, run_key(compose_pipeline(spec.overrides, folder, cache_dir))) is not None
+    )
+
+
 def _run_one(spec: RunSpec, root: Path, cache_dir: Path) -> dict[str, Any]:
-    """Run (or reuse) one pipeline run; returns its metrics.json."""
+    """Run one pipeline run, or reuse the one written with the same key; returns its metrics."""
     from experiments.pipeline import run
 
     folder = root / "runs" / spec.key
-    done = folder / "metrics.json"
-    if done.exists():
-        return json.loads(done.read_text())
-    logging.basicConfig(level=logging.WARNING)
     cfg = compose_pipeline(spec.overrides, folder, cache_dir)
-    return run(cfg, folder)
+    key = run_key(cfg)
+    done = _finished(folder, key)
+    if done is not None:
+        return done
+    logging.basicConfig(level=logging.WARNING)
+    if (folder / "metrics.json").exists():
+        log.warning("%s: written by other code or config, run again", spec.key)
+    metrics = {**run(cfg, folder), "config_hash": key}
+    out.save_json(folder / "metrics.json", metrics)
+    return metrics
 
 
 def _reference(metrics: dict[str, Any]) -> str:
@@ -393,7 +432,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--only-finished",
         action="store_true",
-        help="summarise the runs already written (e.g. of an interrupted evaluation); run none",
+        help="summarise the runs already written by this code (e.g. of an interrupted "
+        "evaluation); run none",
     )
     parser.add_argument(
         "--update-readme",
@@ -423,7 +463,7 @@ def main(argv: list[str] | None = None) -> int:
     specs = runs_of(preset, draws=args.draws)
     missing = []
     if args.only_finished:
-        missing = [s.key for s in specs if not (root / "runs" / s.key / "metrics.json").exists()]
+        missing = [s.key for s in specs if not _is_finished(s, root, cache)]
         specs = [s for s in specs if s.key not in missing]
     results = Parallel(n_jobs=args.jobs, return_as="generator")(
         delayed(_run_one)(spec, root, cache) for spec in specs

@@ -42,10 +42,10 @@ from experiments.config import (
     PAPER_MF_TYPES,
     SignificanceTest,
     Table2Config,
+    config_digest,
     to_schema,
 )
 from experiments.pipeline import anfis_signals, load_sequence, prepare_drive
-from vo.artifacts import PROJECT_PACKAGES, code_digest, stage_key
 from vo.evaluation import mean_sd, paired_p_value
 
 if TYPE_CHECKING:
@@ -69,8 +69,7 @@ def config_hash(cfg: Table2Config) -> str:
         del node["sweep"]
         node.outputs.progress = False
         node.skip_finished = False
-    code = code_digest("experiments.table2", packages=(*PROJECT_PACKAGES, "experiments"))
-    return stage_key("table2 job", {}, OmegaConf.to_yaml(node, resolve=True), code=code)[:16]
+    return config_digest(node, "table2 job", "experiments.table2")
 
 
 def _finished(folder: Path, digest: str) -> dict[str, Any] | None:

@@ -25,6 +25,8 @@ from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+import filelock
+
 from anfis_torch.atomic import (
     atomic_folder,
     atomic_path,
@@ -41,6 +43,7 @@ __all__ = [
     "module_closure",
     "remove_stale_temporaries",
     "stage_key",
+    "stage_lock",
     "write_bytes_atomic",
     "write_text_atomic",
 ]
@@ -196,3 +199,26 @@ def stage_key(stage: str, inputs: Any, options: Mapping[str, Any] | Any, *, code
     payload = {"stage": stage, "inputs": inputs, "options": options, "code": code}
     text = json.dumps(payload, sort_keys=True, default=repr)
     return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def stage_lock(path: str | Path, *, timeout_s: float = -1.0) -> filelock.FileLock:
+    """An exclusive lock (across processes) on the stage result at ``path``.
+
+    Hold it from the check "is the result there?" to the write of the result, so that two
+    processes needing the same result (two runs of one drive, started together) compute it
+    once: the second waits, then finds it. The lock file is ``.<name>.lock`` beside ``path``;
+    the kernel releases the lock of a killed process.
+
+    Args:
+        path: the result (file or folder) the lock guards.
+        timeout_s: seconds to wait for the lock before ``filelock.Timeout``; negative waits
+            as long as it takes.
+
+    Example:
+        >>> import tempfile
+        >>> with stage_lock(Path(tempfile.mkdtemp()) / "drive"):
+        ...     pass
+    """
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    return filelock.FileLock(target.parent / f".{target.name}.lock", timeout=timeout_s)

@@ -1,4 +1,4 @@
-"""The fusion's results file: its summary arithmetic, and the README quoting it verbatim."""
+"""The fusion's results file: its runs' keys, its summary arithmetic, the README quoting it."""
 
 from __future__ import annotations
 
@@ -14,7 +14,10 @@ from experiments.evaluate import (
     README_END,
     README_START,
     RunSpec,
+    _run_one,
+    compose_pipeline,
     readme_block,
+    run_key,
     summarise,
 )
 
@@ -65,3 +68,34 @@ def test_readme_quotes_the_committed_results_file():
         "README.md's results block differs from results/results.json: rerun "
         "`python -m experiments.evaluate --only-finished --update-readme README.md`"
     )
+
+
+def test_a_run_is_keyed_by_its_config_not_by_where_it_writes(tmp_path: Path) -> None:
+    base = ("dataset.name=synth_tiny", "vo.draw=0")
+    key = run_key(compose_pipeline(base, tmp_path / "a", tmp_path / "cache"))
+    assert key == run_key(compose_pipeline(base, tmp_path / "b", tmp_path / "other_cache"))
+    assert key != run_key(compose_pipeline((*base[:1], "vo.draw=1"), tmp_path / "a", tmp_path))
+
+
+def test_a_finished_run_is_reused_only_when_written_with_the_same_key(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import experiments.pipeline
+
+    spec = RunSpec("synth_tiny_s7", 0, "centred", ("dataset.name=synth_tiny",))
+    folder = tmp_path / "runs" / spec.key
+    folder.mkdir(parents=True)
+    calls = []
+
+    def fake_run(cfg, output_dir):  # the pipeline itself is tested elsewhere
+        calls.append(output_dir)
+        return {"test": {}}
+
+    monkeypatch.setattr(experiments.pipeline, "run", fake_run)
+    (folder / "metrics.json").write_text(json.dumps({"test": {"stale": True}}))  # older code
+    first = _run_one(spec, tmp_path, tmp_path / "cache")
+    assert calls == [folder] and "stale" not in first["test"]
+    written = json.loads((folder / "metrics.json").read_text())
+    assert written["config_hash"] == first["config_hash"]
+    assert _run_one(spec, tmp_path, tmp_path / "cache") == written
+    assert calls == [folder]  # the second call reused the run

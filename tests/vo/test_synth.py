@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import cv2
 import numpy as np
@@ -479,3 +480,36 @@ def test_cli_writes_a_drive(tmp_path, capsys):
     assert len(list((out / "images").iterdir())) == 3
     other = ["--out", str(out), "--frames", "3", "--seed", "5", "--no-progress"]
     assert main(other) == 2  # other settings: refused
+
+
+def test_two_processes_asking_for_one_drive_generate_it_once(tmp_path):
+    # Both wait for a start file, then ask for the same drive. The second must wait for the
+    # first and find the drive, not write it again: replacing the folder would pull the
+    # frames from under the first process while it reads them.
+    import subprocess
+    import sys
+
+    code = """
+import logging, pathlib, sys, time
+from vo.synth import DriveConfig, generate
+logging.basicConfig(level=logging.INFO, format="%(message)s")
+go = pathlib.Path(sys.argv[1])
+while not go.exists():
+    time.sleep(0.005)
+generate(DriveConfig(frames=40, width=168, height=94, fx=87.5, fy=87.5, cx=84.0, cy=47.0,
+                     facade_textures=4), sys.argv[2], progress=False)
+"""
+    go, out = tmp_path / "go", tmp_path / "drive"
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", code, str(go), str(out)], stderr=subprocess.PIPE, text=True
+        )
+        for _ in range(2)
+    ]
+    time.sleep(3.0)  # both have imported vo.synth and wait
+    go.touch()
+    logs = [p.communicate(timeout=120)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], logs
+    assert sum("wrote 40 frames" in log for log in logs) == 1, logs
+    assert sum("already holds this drive" in log for log in logs) == 1, logs
+    assert len(list((out / "images").iterdir())) == 40

@@ -58,7 +58,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from vo.artifacts import atomic_folder, code_digest, remove_stale_temporaries
+from vo.artifacts import atomic_folder, code_digest, remove_stale_temporaries, stage_lock
 from vo.datasets.base import Intrinsics
 from vo.datasets.capture import CaptureWriter
 from vo.errors import VoError
@@ -347,38 +347,39 @@ def generate(
         raise SynthError(f"workers must be >= 1, got {workers}")
     out = Path(out_dir)
     settings = config.to_dict()
-    if out.is_dir() and not any(out.iterdir()):
-        out.rmdir()  # an empty folder is taken as absent
-    code = generator_code()
-    if out.exists():
-        meta = _read_settings(out)
-        if (
-            meta is not None
-            and meta.get("generator_code") == code
-            and meta.get("settings") == settings
-        ):
-            logger.info("%s already holds this drive; nothing to do", out)
-            return out
-        if not overwrite:
-            if meta is None:
-                what = "something else than a generated drive"
-            elif meta.get("generator_code") != code:
-                what = f"a drive made by other generator code ({meta.get('generator_code')})"
-            else:
-                what = "a drive with other settings"
-            raise SynthError(f"out_dir {out} exists and holds {what}; pass overwrite=True")
-    remove_stale_temporaries(out.parent)
-    with atomic_folder(out) as tmp:
-        summary = _generate_into(
-            tmp,
-            config,
-            progress=progress,
-            workers=int(workers),
-            gps=(GeodeticOrigin, enu_to_geodetic, nmea_sentences),
-            wheel=(simulate_tachometer, counted_distance),
-        )
-        meta = {"generator_code": code, "settings": settings, "summary": summary}
-        CaptureWriter(tmp).metadata(meta)
+    with stage_lock(out):  # another process generating this drive: wait, then find it
+        if out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # an empty folder is taken as absent
+        code = generator_code()
+        if out.exists():
+            meta = _read_settings(out)
+            if (
+                meta is not None
+                and meta.get("generator_code") == code
+                and meta.get("settings") == settings
+            ):
+                logger.info("%s already holds this drive; nothing to do", out)
+                return out
+            if not overwrite:
+                if meta is None:
+                    what = "something else than a generated drive"
+                elif meta.get("generator_code") != code:
+                    what = f"a drive made by other generator code ({meta.get('generator_code')})"
+                else:
+                    what = "a drive with other settings"
+                raise SynthError(f"out_dir {out} exists and holds {what}; pass overwrite=True")
+        remove_stale_temporaries(out.parent)
+        with atomic_folder(out) as tmp:
+            summary = _generate_into(
+                tmp,
+                config,
+                progress=progress,
+                workers=int(workers),
+                gps=(GeodeticOrigin, enu_to_geodetic, nmea_sentences),
+                wheel=(simulate_tachometer, counted_distance),
+            )
+            meta = {"generator_code": code, "settings": settings, "summary": summary}
+            CaptureWriter(tmp).metadata(meta)
     logger.info("wrote %d frames to %s", config.frames, out)
     return out
 
