@@ -84,7 +84,7 @@ EVALUATION_PRESETS: dict[str, Preset] = {
             _synth("synth_urban", 7, 2000, 5),  # the main job's drive
             _synth("synth_urban", 11, 2000, 5),
             _synth("synth_urban", 23, 2000, 5),
-            _synth("synth_cars", 31, 2000, 5, "+dataset.synth.moving_cars_per_km=30.0"),
+            _synth("synth_cars", 31, 2000, 5, "dataset.synth.moving_cars_per_km=30.0"),
             DriveSpec("kitti00", ("dataset=kitti00", "anfis.n_mfs=2"), 5),
             DriveSpec("kitti05", ("dataset=kitti05", "anfis.n_mfs=2"), 5),
             _synth("paper_scale", 7, 13900, 5),

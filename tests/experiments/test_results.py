@@ -10,6 +10,7 @@ import pytest
 
 from experiments.evaluate import (
     COMPARED,
+    EVALUATION_PRESETS,
     FUSION,
     README_END,
     README_START,
@@ -18,6 +19,7 @@ from experiments.evaluate import (
     compose_pipeline,
     readme_block,
     run_key,
+    runs_of,
     summarise,
 )
 
@@ -99,3 +101,13 @@ def test_a_finished_run_is_reused_only_when_written_with_the_same_key(
     assert written["config_hash"] == first["config_hash"]
     assert _run_one(spec, tmp_path, tmp_path / "cache") == written
     assert calls == [folder]  # the second call reused the run
+
+
+@pytest.mark.parametrize("preset", sorted(EVALUATION_PRESETS))
+def test_every_run_of_every_preset_composes_into_a_valid_config(
+    preset: str, tmp_path: Path
+) -> None:
+    from experiments.config import validate
+
+    for spec in runs_of(EVALUATION_PRESETS[preset]):
+        validate(compose_pipeline(spec.overrides, tmp_path / spec.key, tmp_path / "cache"))
