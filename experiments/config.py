@@ -1032,6 +1032,23 @@ GROUP_SCHEMAS: dict[str, type] = {
 }
 
 
+def config_digest(node: DictConfig, stage: str, entry_module: str) -> str:
+    """A 16-hex-digit key of a job's result: its resolved config and the code that computes it.
+
+    The caller removes from ``node`` what does not change the result (its paths, progress
+    bars). The code is :func:`vo.artifacts.code_digest` of ``entry_module`` and every project
+    module it imports (`experiments` included), so an edit anywhere in the job's code, or in
+    a conf file that changes the config, gives another key.
+
+    Args:
+        node: the job's config as an OmegaConf node.
+        stage: what the job is ("table2 job", "evaluation run").
+        entry_module: the module that runs the job, e.g. ``"experiments.pipeline"``.
+    """
+    code = code_digest(entry_module, packages=(*PROJECT_PACKAGES, "experiments"))
+    return stage_key(stage, {}, OmegaConf.to_yaml(node, resolve=True), code=code)[:16]
+
+
 def register_configs() -> None:
     """Store the primary schemas and the `base_<group>` schemas of the groups.
 
@@ -1049,20 +1066,3 @@ def register_configs() -> None:
 
 
 register_configs()
-
-
-def config_digest(node: DictConfig, stage: str, entry_module: str) -> str:
-    """A 16-hex-digit key of a job's result: its resolved config and the code that computes it.
-
-    The caller removes from ``node`` what does not change the result (its paths, progress
-    bars). The code is :func:`vo.artifacts.code_digest` of ``entry_module`` and every project
-    module it imports (`experiments` included), so an edit anywhere in the job's code, or in
-    a conf file that changes the config, gives another key.
-
-    Args:
-        node: the job's config as an OmegaConf node.
-        stage: what the job is ("table2 job", "evaluation run").
-        entry_module: the module that runs the job, e.g. ``"experiments.pipeline"``.
-    """
-    code = code_digest(entry_module, packages=(*PROJECT_PACKAGES, "experiments"))
-    return stage_key(stage, {}, OmegaConf.to_yaml(node, resolve=True), code=code)[:16]
