@@ -17,10 +17,12 @@ Example:
 from __future__ import annotations
 
 import ast
+import contextlib
 import functools
 import hashlib
 import importlib.util
 import json
+import os
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -201,13 +203,16 @@ def stage_key(stage: str, inputs: Any, options: Mapping[str, Any] | Any, *, code
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 
-def stage_lock(path: str | Path, *, timeout_s: float = -1.0) -> filelock.FileLock:
+def stage_lock(
+    path: str | Path, *, timeout_s: float = -1.0
+) -> filelock.FileLock | contextlib.nullcontext[None]:
     """An exclusive lock (across processes) on the stage result at ``path``.
 
     Hold it from the check "is the result there?" to the write of the result, so that two
     processes needing the same result (two runs of one drive, started together) compute it
     once: the second waits, then finds it. The lock file is ``.<name>.lock`` beside ``path``;
-    the kernel releases the lock of a killed process.
+    the kernel releases the lock of a killed process. In a folder this process cannot write
+    (a read-only shared cache) nobody writes the result either, and the lock is a no-op.
 
     Args:
         path: the result (file or folder) the lock guards.
@@ -221,4 +226,6 @@ def stage_lock(path: str | Path, *, timeout_s: float = -1.0) -> filelock.FileLoc
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
+    if not os.access(target.parent, os.W_OK):
+        return contextlib.nullcontext()
     return filelock.FileLock(target.parent / f".{target.name}.lock", timeout=timeout_s)

@@ -114,3 +114,41 @@ def test_remove_stale_temporaries_leaves_fresh_ones_and_real_files(tmp_path: Pat
     assert artifacts.remove_stale_temporaries(tmp_path) == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == [".other.def.tmp", "result.tmp.txt"]
     assert artifacts.remove_stale_temporaries(tmp_path / "missing") == 0
+
+
+def test_stage_lock_excludes_another_process_until_released(tmp_path: Path) -> None:
+    import subprocess
+
+    import filelock
+
+    result = tmp_path / "drive"
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from vo.artifacts import stage_lock\n"
+            "with stage_lock(sys.argv[1]):\n    print('held', flush=True); time.sleep(30)",
+            str(result),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(filelock.Timeout):
+            with artifacts.stage_lock(result, timeout_s=0.2):
+                pass
+    finally:
+        holder.kill()
+        holder.wait()
+    with artifacts.stage_lock(result, timeout_s=5.0):  # the kernel released the killed holder's
+        pass
+
+
+def test_stage_lock_in_a_folder_nobody_can_write_is_a_no_op(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(artifacts.os, "access", lambda path, mode: False)
+    with artifacts.stage_lock(tmp_path / "drive"):
+        pass
+    assert list(tmp_path.iterdir()) == []

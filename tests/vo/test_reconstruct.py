@@ -96,6 +96,35 @@ def test_cache_key_follows_sequence_and_options_but_not_the_progress_bar(fake_ba
     assert len(fake_backend) == 3
 
 
+def test_two_callers_of_one_reconstruction_compute_it_once(fake_backend, tmp_path, monkeypatch):
+    # Two evaluation runs of one VO draw, started together: the second waits for the first's
+    # cache file instead of reconstructing the same sequence a second time.
+    import threading
+    import time
+
+    backend = sys.modules[rec.BACKENDS["fake"][0]]
+    run_fake = backend.run_fake
+
+    def run_slowly(seq, options):
+        time.sleep(0.3)
+        return run_fake(seq, options)
+
+    monkeypatch.setattr(backend, "run_fake", run_slowly)
+    got = []
+    threads = [
+        threading.Thread(
+            target=lambda: got.append(reconstruct(FakeSequence(), "fake", cache_dir=tmp_path))
+        )
+        for _ in range(2)
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(fake_backend) == 1 and len(got) == 2
+    np.testing.assert_array_equal(got[0].T_world_cam, got[1].T_world_cam)
+
+
 def test_cache_false_always_reconstructs_and_writes_nothing(fake_backend, tmp_path):
     reconstruct(FakeSequence(), "fake", cache=False, cache_dir=tmp_path)
     reconstruct(FakeSequence(), "fake", cache=False, cache_dir=tmp_path)

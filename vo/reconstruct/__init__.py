@@ -21,7 +21,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from vo.artifacts import atomic_path, code_digest, remove_stale_temporaries, stage_key
+from vo.artifacts import (
+    atomic_path,
+    code_digest,
+    remove_stale_temporaries,
+    stage_key,
+    stage_lock,
+)
 from vo.errors import VoError
 from vo.reconstruct.types import Backend, VoTrajectory
 
@@ -227,25 +233,28 @@ def reconstruct(
     key = cache_key(seq, backend, options, code=code_digest(module.__name__))
     safe_name = "".join(c if c.isalnum() or c in "-_." else "_" for c in str(seq.name))
     path = folder / f"{backend}-{safe_name}-{key}.npz"
-    if path.is_file():
-        try:
-            traj = _load_npz(path)
-        except (OSError, ValueError, KeyError) as err:
-            logger.warning("cache file %s is unreadable (%s); reconstructing again", path, err)
-        else:
-            if len(traj) == len(seq):
-                logger.info("reconstruction of %s (%s) read from cache %s", seq.name, backend, path)
-                return traj
-            logger.warning(
-                "cache file %s has %d frames, not %d; reconstructing again",
-                path,
-                len(traj),
-                len(seq),
-            )
-    traj = run(seq, options)
-    _save_npz(path, traj)
-    logger.info("reconstruction of %s (%s) cached in %s", seq.name, backend, path)
-    return traj
+    with stage_lock(path):  # the same reconstruction in another process: wait, then read it
+        if path.is_file():
+            try:
+                traj = _load_npz(path)
+            except (OSError, ValueError, KeyError) as err:
+                logger.warning("cache file %s is unreadable (%s); reconstructing again", path, err)
+            else:
+                if len(traj) == len(seq):
+                    logger.info(
+                        "reconstruction of %s (%s) read from cache %s", seq.name, backend, path
+                    )
+                    return traj
+                logger.warning(
+                    "cache file %s has %d frames, not %d; reconstructing again",
+                    path,
+                    len(traj),
+                    len(seq),
+                )
+        traj = run(seq, options)
+        _save_npz(path, traj)
+        logger.info("reconstruction of %s (%s) cached in %s", seq.name, backend, path)
+        return traj
 
 
 def save_tum(traj: VoTrajectory, path: str | Path) -> int:
