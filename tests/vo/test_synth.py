@@ -444,7 +444,7 @@ def test_interrupted_run_leaves_no_folder(tmp_path, monkeypatch):
     monkeypatch.setattr(synth, "render_frame", failing)
     with pytest.raises(KeyboardInterrupt):
         generate(DriveConfig(frames=5, **TINY), tmp_path / "d", progress=False)
-    assert list(tmp_path.iterdir()) == []
+    assert [p.name for p in tmp_path.iterdir()] == [".d.lock"]  # the stage lock, released
 
 
 def test_bad_settings_name_the_field(tmp_path):
