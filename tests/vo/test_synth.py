@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import cv2
 import numpy as np
@@ -483,30 +482,33 @@ def test_cli_writes_a_drive(tmp_path, capsys):
 
 
 def test_two_processes_asking_for_one_drive_generate_it_once(tmp_path):
-    # Both wait for a start file, then ask for the same drive. The second must wait for the
-    # first and find the drive, not write it again: replacing the folder would pull the
-    # frames from under the first process while it reads them.
+    # Both say they are ready, wait for a start file, then ask for the same drive. The second
+    # must wait for the first and find the drive, not write it again: replacing the folder
+    # would pull the frames from under the first process while it reads them.
     import subprocess
     import sys
 
-    code = """
+    code = f"""
 import logging, pathlib, sys, time
 from vo.synth import DriveConfig, generate
 logging.basicConfig(level=logging.INFO, format="%(message)s")
 go = pathlib.Path(sys.argv[1])
+print("ready", flush=True)
 while not go.exists():
     time.sleep(0.005)
-generate(DriveConfig(frames=40, width=168, height=94, fx=87.5, fy=87.5, cx=84.0, cy=47.0,
-                     facade_textures=4), sys.argv[2], progress=False)
+generate(DriveConfig(frames=40, **{TINY!r}), sys.argv[2], progress=False)
 """
     go, out = tmp_path / "go", tmp_path / "drive"
     procs = [
         subprocess.Popen(
-            [sys.executable, "-c", code, str(go), str(out)], stderr=subprocess.PIPE, text=True
+            [sys.executable, "-c", code, str(go), str(out)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
         )
         for _ in range(2)
     ]
-    time.sleep(3.0)  # both have imported vo.synth and wait
+    assert [p.stdout.readline().strip() for p in procs] == ["ready", "ready"]
     go.touch()
     logs = [p.communicate(timeout=120)[1] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], logs
