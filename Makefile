@@ -25,7 +25,7 @@ run: $(STAMP) ## Run the main job (generated drive -> VO -> ANFIS fusion -> metr
 table2: $(STAMP) ## Run the Table 2 sweep (MF type x MFs per input, 10-fold CV) and gather it
 	$(PY) -m experiments.table2
 
-evaluate: $(STAMP) ## Measure the fusion over drives x VO draws into results/ (about an hour; resumable)
+evaluate: $(STAMP) ## Measure the fusion over drives x VO draws into results/ (about 25 min on 2 cores; resumable)
 	$(PY) -m experiments.evaluate --jobs 2 --out results --update-readme README.md
 
 ablation: $(STAMP) ## Ablate the fusion's inputs and rules into results/ablation.md
