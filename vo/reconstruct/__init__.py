@@ -196,7 +196,9 @@ def reconstruct(
 
     The cache file is `<cache_dir>/<backend>-<seq.name>-<key>.npz`, the key hashing
     `seq.fingerprint()`, the backend, its options and its code (see `cache_key`); it is
-    written atomically, and an unreadable cache file is recomputed.
+    written atomically, and an unreadable cache file is recomputed. A second process asking
+    for the same reconstruction meanwhile waits for the first and reads its file
+    (`vo.artifacts.stage_lock`).
 
     Args:
         seq: the image sequence.

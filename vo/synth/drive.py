@@ -325,6 +325,9 @@ def generate(
 ) -> Path:
     """Generate a drive into ``out_dir`` (capture format plus exact ground truth).
 
+    The folder appears whole or not at all. A second process asking for the same drive
+    meanwhile waits for the first and finds it (`vo.artifacts.stage_lock`).
+
     Args:
         config: the settings.
         out_dir: folder to create; its parent must exist or be creatable.
