@@ -236,27 +236,30 @@ def reconstruct(
     safe_name = "".join(c if c.isalnum() or c in "-_." else "_" for c in str(seq.name))
     path = folder / f"{backend}-{safe_name}-{key}.npz"
     with stage_lock(path):  # the same reconstruction in another process: wait, then read it
-        if path.is_file():
-            try:
-                traj = _load_npz(path)
-            except (OSError, ValueError, KeyError) as err:
-                logger.warning("cache file %s is unreadable (%s); reconstructing again", path, err)
-            else:
-                if len(traj) == len(seq):
-                    logger.info(
-                        "reconstruction of %s (%s) read from cache %s", seq.name, backend, path
-                    )
-                    return traj
-                logger.warning(
-                    "cache file %s has %d frames, not %d; reconstructing again",
-                    path,
-                    len(traj),
-                    len(seq),
-                )
-        traj = run(seq, options)
-        _save_npz(path, traj)
-        logger.info("reconstruction of %s (%s) cached in %s", seq.name, backend, path)
+        traj = _read_cache(path, seq, backend)
+        if traj is None:
+            traj = run(seq, options)
+            _save_npz(path, traj)
+            logger.info("reconstruction of %s (%s) cached in %s", seq.name, backend, path)
         return traj
+
+
+def _read_cache(path: Path, seq: Sequence, backend: str) -> VoTrajectory | None:
+    """The cached reconstruction at `path`; None when absent, unreadable or of another length."""
+    if not path.is_file():
+        return None
+    try:
+        traj = _load_npz(path)
+    except (OSError, ValueError, KeyError) as err:
+        logger.warning("cache file %s is unreadable (%s); reconstructing again", path, err)
+        return None
+    if len(traj) != len(seq):
+        logger.warning(
+            "cache file %s has %d frames, not %d; reconstructing again", path, len(traj), len(seq)
+        )
+        return None
+    logger.info("reconstruction of %s (%s) read from cache %s", seq.name, backend, path)
+    return traj
 
 
 def save_tum(traj: VoTrajectory, path: str | Path) -> int:
