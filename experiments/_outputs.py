@@ -64,6 +64,19 @@ def save_json(path: str | os.PathLike[str], data: Mapping[str, Any]) -> Path:
     return write_text(path, json.dumps(_plain(data), indent=2, allow_nan=False) + "\n")
 
 
+def load_result(path: str | os.PathLike[str], config_hash: str) -> dict[str, Any] | None:
+    """The JSON result at `path` when its ``config_hash`` is `config_hash`, else None.
+
+    None also for a missing or unreadable file: a job whose result this returns is done, and
+    any other is run (again).
+    """
+    try:
+        result = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return result if result.get("config_hash") == config_hash else None
+
+
 def write_csv(
     path: str | os.PathLike[str],
     columns: Mapping[str, Sequence[Any] | np.ndarray],

@@ -1032,19 +1032,28 @@ GROUP_SCHEMAS: dict[str, type] = {
 }
 
 
-def config_digest(node: DictConfig, stage: str, entry_module: str) -> str:
+def config_digest(
+    cfg: PipelineConfig | Table2Config, stage: str, entry_module: str, *, drop: tuple[str, ...] = ()
+) -> str:
     """A 16-hex-digit key of a job's result: its resolved config and the code that computes it.
 
-    The caller removes from ``node`` what does not change the result (its paths, progress
-    bars). The code is :func:`vo.artifacts.code_digest` of ``entry_module`` and every project
-    module it imports (`experiments` included), so an edit anywhere in the job's code, or in
-    a conf file that changes the config, gives another key.
+    Left out of the config: the `paths` group (where things are read and written), the
+    progress bars and the top-level groups named in ``drop``. The code is
+    :func:`vo.artifacts.code_digest` of ``entry_module`` and every project module it imports
+    (`experiments` included), so an edit anywhere in the job's code, or in a conf file that
+    changes the config, gives another key.
 
     Args:
-        node: the job's config as an OmegaConf node.
+        cfg: the job's resolved config.
         stage: what the job is ("table2 job", "evaluation run").
         entry_module: the module that runs the job, e.g. ``"experiments.pipeline"``.
+        drop: further top-level keys that do not change the result.
     """
+    node = OmegaConf.structured(cfg)
+    with open_dict(node):
+        for key in ("paths", *drop):
+            del node[key]
+        node.outputs.progress = False
     code = code_digest(entry_module, packages=(*PROJECT_PACKAGES, "experiments"))
     return stage_key(stage, {}, OmegaConf.to_yaml(node, resolve=True), code=code)[:16]
 

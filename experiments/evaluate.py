@@ -163,42 +163,25 @@ def run_key(cfg: Any) -> str:
     Stored as ``config_hash`` in the run's metrics.json; a run whose key differs (older code, an
     edited conf file) is run again instead of being summarised.
     """
-    from omegaconf import OmegaConf, open_dict
-
     from experiments.config import config_digest
 
-    node = OmegaConf.structured(cfg)
-    with open_dict(node):
-        del node["paths"]
-        node.outputs.progress = False
-    return config_digest(node, "evaluation run", "experiments.pipeline")
+    return config_digest(cfg, "evaluation run", "experiments.pipeline")
 
 
-def _finished(folder: Path, key: str) -> dict[str, Any] | None:
-    """The run's metrics.json where it was written with `key`, else None."""
-    try:
-        metrics = json.loads((folder / "metrics.json").read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-    return metrics if metrics.get("config_hash") == key else None
+def _run_one(
+    spec: RunSpec, root: Path, cache_dir: Path, *, only_finished: bool = False
+) -> dict[str, Any] | None:
+    """Run one pipeline run, or reuse the one written with the same key; returns its metrics.
 
-
-def _is_finished(spec: RunSpec, root: Path, cache_dir: Path) -> bool:
-    folder = root / "runs" / spec.key
-    return (
-        _finished(folder, run_key(compose_pipeline(spec.overrides, folder, cache_dir))) is not None
-    )
-
-
-def _run_one(spec: RunSpec, root: Path, cache_dir: Path) -> dict[str, Any]:
-    """Run one pipeline run, or reuse the one written with the same key; returns its metrics."""
+    With `only_finished`, a run not written with this key is not run: None.
+    """
     from experiments.pipeline import run
 
     folder = root / "runs" / spec.key
     cfg = compose_pipeline(spec.overrides, folder, cache_dir)
     key = run_key(cfg)
-    done = _finished(folder, key)
-    if done is not None:
+    done = out.load_result(folder / "metrics.json", key)
+    if done is not None or only_finished:
         return done
     logging.basicConfig(level=logging.WARNING)
     if (folder / "metrics.json").exists():
@@ -461,16 +444,15 @@ def main(argv: list[str] | None = None) -> int:
     cache = args.cache_dir or Path(os.environ.get("ANFIS_VO_CACHE", ".cache/anfis-vo"))
     cache = cache.resolve()
     specs = runs_of(preset, draws=args.draws)
-    missing = []
-    if args.only_finished:
-        missing = [s.key for s in specs if not _is_finished(s, root, cache)]
-        specs = [s for s in specs if s.key not in missing]
     results = Parallel(n_jobs=args.jobs, return_as="generator")(
-        delayed(_run_one)(spec, root, cache) for spec in specs
+        delayed(_run_one)(spec, root, cache, only_finished=args.only_finished) for spec in specs
     )
-    runs = {}
+    runs, missing = {}, []
     for spec, metrics in tqdm(zip(specs, results, strict=True), total=len(specs), desc="runs"):
-        runs[spec] = metrics
+        if metrics is None:
+            missing.append(spec.key)
+        else:
+            runs[spec] = metrics
     summary = summarise(runs)
     moved = transfer(runs, root, cache, preset.transfer_from) if preset.transfer_from else {}
     out.save_json(

@@ -19,6 +19,7 @@ across folds of each configuration against the best one (and of 3 against 4 MFs 
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -63,24 +64,12 @@ def config_hash(cfg: Table2Config) -> str:
     is checked by its fingerprint), the `sweep` lists (the job's own values are in `anfis`),
     progress bars and `skip_finished`.
     """
-    node = OmegaConf.structured(cfg)
-    with open_dict(node):
-        del node["paths"]
-        del node["sweep"]
-        node.outputs.progress = False
-        node.skip_finished = False
-    return config_digest(node, "table2 job", "experiments.table2")
-
-
-def _finished(folder: Path, digest: str) -> dict[str, Any] | None:
-    path = folder / RESULT_FILE
-    if not path.is_file():
-        return None
-    try:
-        result = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-    return result if result.get("config_hash") == digest else None
+    return config_digest(
+        dataclasses.replace(cfg, skip_finished=False),
+        "table2 job",
+        "experiments.table2",
+        drop=("sweep",),
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -324,7 +313,7 @@ def _reusable_result(cfg: Table2Config, folder: Path, digest: str) -> dict[str, 
     Off when `cfg.skip_finished` is false. The recording's fingerprint is compared, so a drive
     regenerated or re-recorded since the result runs the job again.
     """
-    done = _finished(folder, digest) if cfg.skip_finished else None
+    done = out.load_result(folder / RESULT_FILE, digest) if cfg.skip_finished else None
     if done is None:
         return None
     seq = load_sequence(cfg.dataset, cfg.signals, cfg.paths, progress=False)

@@ -95,6 +95,8 @@ def test_a_finished_run_is_reused_only_when_written_with_the_same_key(
 
     monkeypatch.setattr(experiments.pipeline, "run", fake_run)
     (folder / "metrics.json").write_text(json.dumps({"test": {"stale": True}}))  # older code
+    assert _run_one(spec, tmp_path, tmp_path / "cache", only_finished=True) is None
+    assert calls == []  # --only-finished runs nothing
     first = _run_one(spec, tmp_path, tmp_path / "cache")
     assert calls == [folder] and "stale" not in first["test"]
     written = json.loads((folder / "metrics.json").read_text())

@@ -23,6 +23,7 @@ from tensorboard.backend.event_processing.event_file_loader import EventFileLoad
 from tensorboard.plugins.hparams import plugin_data_pb2
 
 from experiments import table2
+from experiments._outputs import load_result
 from experiments.config import CONFIG_DIR, PAPER_MF_TYPES, SignificanceTest, to_schema
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -180,7 +181,7 @@ def test_rerun_skips_a_finished_job(
     assert result == json.loads(before)
     assert (job / "result.json").read_text() == before
     # Another config (here: more epochs) is not the finished one: it runs again.
-    assert table2._finished(job, "another-config") is None
+    assert load_result(job / table2.RESULT_FILE, "another-config") is None
 
 
 def _fake_results(folder: Path, worse: str) -> None:
